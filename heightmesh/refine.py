@@ -1,0 +1,117 @@
+"""The level loop of the paper (its Figure 1) and our error-driven completion.
+
+``Refiner`` owns one :mod:`heightmesh.tin` state and runs, in order:
+
+1. load the template mesh Γ_{M-1} (:mod:`heightmesh.templates`);
+2. for m = M-1 … 0: subdivide Γ̂_{m+1} into Γ_m with the detail energy of
+   d_{m+1} (three rounds of split and swap, as the paper does), then refine
+   into Γ̂_m by vertex removal (normal eigenvalues below δλ, holes filled
+   constrained-Delaunay) and a last swap pass;
+3. ``--target-error``: stop at the first level that meets it;
+4. ``--max-error``: complete — insert the worst sample of the worst triangle
+   until every sample is within the bound — then take out what is redundant
+   (bound-keeping vertex removal, error-lowering swaps, swaps by ξ that keep
+   the bound). From the first completion on no operation may break the bound.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import ops, tin
+from .mesh import GridMesh
+
+
+class Refiner:
+    def __init__(self, z: np.ndarray, zs: np.ndarray, sx: float = 1.0, sy: float = 1.0):
+        self.z = z
+        rows, cols = z.shape
+        n = rows * cols
+        # room for the usual case up front; the state grows when a kernel asks
+        self.state = tin.new_state(z, max(1024, n // 4), max(2048, n // 2), zs=zs)
+        self.stack = np.zeros(1 << 16, np.int32)
+        self.sx = float(sx)
+        self.sy = float(sy)
+        self.use_heap = False
+
+    # -- loading and export -------------------------------------------------
+    def load(self, mesh: GridMesh) -> None:
+        s = self.state
+        need_v = len(mesh.vertices) + 16
+        need_t = len(mesh.faces) + 16
+        s = tin.grow(s, need_v, need_t)
+        bad = tin.build(s, mesh.vertices.astype(np.int32), mesh.faces.astype(np.int64))
+        if bad:
+            raise RuntimeError(f"template mesh is not conforming: {bad} mismatched half-edges")
+        tin.compute_all_errors(s, False)
+        self.state = s
+
+    def export(self) -> GridMesh:
+        v, f = tin.export(self.state)
+        return GridMesh(v, f)
+
+    @property
+    def triangles(self) -> int:
+        return int(self.state.cnt[tin.NLIVE])
+
+    def max_error(self) -> float:
+        s = self.state
+        nt = int(s.cnt[tin.NT])
+        alive = s.talive[:nt].astype(bool)
+        return float(s.terr[:nt][alive].max()) if alive.any() else 0.0
+
+    def _ensure(self, more_v: int, more_t: int) -> None:
+        self.state = tin.grow(self.state, more_v, more_t)
+
+    # -- the paper's per-level stages --------------------------------------
+    def split_round(self, energy, dominant, scale, delta_d, region_flat) -> int:
+        """One split pass; grows the arrays when a pass runs out of room."""
+        total = 0
+        while True:
+            nt = self.triangles
+            self._ensure(nt + 16, 4 * nt + 16)
+            n = ops.split_pass(self.state, energy, dominant, float(scale), float(delta_d),
+                               region_flat, self.use_heap, self.stack)
+            if n >= 0:
+                return total + n
+            total += -1 - n  # ran out of room part way; the rest goes next call
+
+    def swap(self, alpha: float, bound: float = -1.0, rounds: int = 3) -> int:
+        return int(ops.swap_pass(self.state, float(alpha), self.sx, self.sy, float(bound),
+                                 rounds, self.use_heap))
+
+    def remove_flat_vertices(self, delta_lambda: float, bound: float = -1.0) -> int:
+        protect = np.zeros(len(self.state.vr), np.uint8)
+        return int(ops.removal_pass(self.state, float(delta_lambda), float(bound),
+                                    self.sx, self.sy, self.use_heap, protect))
+
+    # -- completion and clean-up under the bound ----------------------------
+    def complete(self, bound: float, max_triangles: int | None = None) -> bool:
+        """Insert worst samples until the bound holds; False if the cap stopped it."""
+        s = self.state
+        if not self.use_heap:
+            # (re)build the queue over all live triangles
+            nt = int(s.cnt[tin.NT])
+            s.hpos[:] = -1
+            s.cnt[tin.NHEAP] = 0
+            tin.compute_all_errors(s, True)
+            self.use_heap = True
+        cap = int(max_triangles) if max_triangles else 0
+        while True:
+            rc = ops.complete(self.state, float(bound), cap, self.stack)
+            if rc == 2:
+                self._ensure(len(self.state.vr), len(self.state.talive))
+                continue
+            return rc == 0
+
+    def clean_up(self, bound: float, alpha: float, rounds: int = 2) -> None:
+        """Take out what the bound does not need; never breaks the bound."""
+        protect = np.zeros(len(self.state.vr), np.uint8)
+        for _ in range(rounds):
+            removed = ops.decimate(self.state, float(bound), protect, self.use_heap)
+            flips = ops.flip_to_lower_error(self.state, 3, self.use_heap)
+            if removed == 0 and flips == 0:
+                break
+        ops.decimate(self.state, float(bound), protect, self.use_heap)
+        if alpha > 0.0:
+            self.swap(alpha, bound=float(bound), rounds=2)
+            ops.decimate(self.state, float(bound), protect, self.use_heap)
