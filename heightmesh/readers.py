@@ -1,0 +1,861 @@
+"""Read height fields (PGM, GeoTIFF, PNG, any GDAL raster) and ``--region`` files.
+
+Public functions
+----------------
+``read(path, *, band=None, encoding=None, z_scale=1.0, cell_size=1.0, max_bytes=None) -> HeightField``
+``parse_pgm(data, path="<bytes>", *, max_bytes=None) -> (samples, info)``
+``decode_terrain_rgb(rgb, path="<array>") -> ndarray``
+``decode_terrarium(rgb, path="<array>") -> ndarray``
+``read_region(path, field) -> ndarray (rows, cols) bool``
+``raster_summary(field) -> dict``
+``available_memory() -> int | None``
+
+Every problem with an input raises :class:`~heightmesh.errors.InputError` with ONE line
+``"<path as given>: <what is wrong: what was expected, what was found>"``.  Bad *parameters*
+(``band < 1``, an unknown ``encoding`` name, a non-finite ``z_scale``) are programming or usage
+errors and raise a plain :class:`ValueError`; the CLI validates them before calling.
+
+Memory: meshing needs about :data:`BYTES_PER_SAMPLE` (64) bytes per raster sample (heights,
+mask, wavelet coefficients, per-level error arrays).  ``read`` compares ``rows × cols × 64``
+with ``max_bytes`` (when given) and with the memory available (``/proc/meminfo`` MemAvailable,
+a cgroup v2 ``memory.max`` limit, or ``os.sysconf``) from the header, before any pixel is read.
+
+PGM (netpbm) rules implemented by the own parser: P2 and P5; maxval 1..65535 (two bytes,
+most significant first, when maxval > 255); whitespace is any of space, TAB, LF, VT, FF, CR;
+``#`` comments run to the next CR or LF and may sit anywhere in the header, even inside a
+token (a comment separates tokens: ``24# c\\n7`` is 24 then 7).  After maxval exactly one
+whitespace byte delimits the raster; a comment's newline is not that delimiter (a comment right
+before the raster needs one more whitespace byte) — except, leniently, when the byte after the
+comment is not whitespace, in which case the raster starts right there.  In P2 rasters, ``#``
+comments are also skipped (lenient; ``#`` can never be a sample).  Data after the first image
+is ignored with a warning in ``field.warnings``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import warnings as _warnings
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import InputError
+from .field import HeightField
+
+__all__ = [
+    "BYTES_PER_SAMPLE",
+    "read",
+    "parse_pgm",
+    "decode_terrain_rgb",
+    "decode_terrarium",
+    "read_region",
+    "raster_summary",
+    "available_memory",
+]
+
+#: Bytes meshing needs per raster sample (documented estimate used by the memory check).
+BYTES_PER_SAMPLE = 64
+
+ENCODINGS = ("terrain-rgb", "terrarium")
+
+_WS = b" \t\n\x0b\x0c\r"
+_PGM_HEADER_MAX = 1 << 20  # a header (with its comments) longer than 1 MiB is refused
+_DIGITS = frozenset(b"0123456789")
+_WS_SET = frozenset(_WS)
+_REFUSED_DRIVERS = {"VRT"}  # a VRT can pose as any file name and read other files or URLs
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _label(path) -> str:
+    try:
+        return os.fspath(path) if not isinstance(path, bytes) else path.decode("utf-8", "replace")
+    except TypeError:
+        return str(path)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _err(label: str, msg: str) -> InputError:
+    return InputError(f"{label}: {_one_line(msg)}")
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.3g} GiB"
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to this process, or None when unknown."""
+    avail = None
+    try:
+        with open("/proc/meminfo", "rb") as f:
+            for line in f:
+                if line.startswith(b"MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        avail = None
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            avail = None
+    # a cgroup v2 limit may be tighter than the machine's free memory
+    try:
+        base = Path("/sys/fs/cgroup")
+        lim = (base / "memory.max").read_text().strip()
+        if lim != "max":
+            cur = int((base / "memory.current").read_text().strip())
+            room = max(int(lim) - cur, 0)
+            avail = room if avail is None else min(avail, room)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def _check_memory(label: str, samples: int, max_bytes: int | None, extra: int = 0) -> None:
+    need = int(samples) * BYTES_PER_SAMPLE + int(extra)
+    if max_bytes is not None and need > max_bytes:
+        raise _err(label, f"too large to mesh: {samples} samples need about {_gib(need)}, "
+                          f"the limit is {_gib(max_bytes)} ({max_bytes} bytes)")
+    avail = available_memory()
+    if avail is not None and need > avail:
+        raise _err(label, f"too large to mesh: {samples} samples need about {_gib(need)}, "
+                          f"{_gib(avail)} available")
+
+
+def _check_params(band, encoding, z_scale, cell_size) -> None:
+    if band is not None:
+        if isinstance(band, bool) or not isinstance(band, (int, np.integer)) or band < 1:
+            raise ValueError(f"band must be an integer >= 1, got {band!r}")
+    if encoding is not None and encoding not in ENCODINGS:
+        raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}, got {encoding!r}")
+    if not math.isfinite(float(z_scale)):
+        raise ValueError(f"z_scale must be finite, got {z_scale!r}")
+    if not (math.isfinite(float(cell_size)) and float(cell_size) > 0):
+        raise ValueError(f"cell_size must be a finite number > 0, got {cell_size!r}")
+
+
+# --------------------------------------------------------------------------- PGM
+
+def _pgm_header(label: str, b: bytes, complete: bool):
+    """Parse magic, width, height, maxval. Returns (magic, w, h, maxval, raster_offset)."""
+    n = len(b)
+    if n < 2 or b[0:1] != b"P" or b[1:2] not in (b"2", b"5"):
+        found = b[:2]
+        if n >= 2 and b[0:1] == b"P" and b[1:2] in (b"1", b"3", b"4", b"6", b"7"):
+            raise _err(label, f"unsupported netpbm format P{b[1:2].decode()}; expected a "
+                              "grayscale PGM (magic P2 or P5)")
+        raise _err(label, f"not a PGM file: expected magic P2 or P5, found {found!r}")
+    magic = b[:2].decode()
+
+    def truncated(where: str) -> InputError:
+        if not complete:
+            return _err(label, f"PGM header longer than {_PGM_HEADER_MAX} bytes "
+                               f"(still inside the header at {where})")
+        return _err(label, f"truncated PGM header: file ends {where}")
+
+    pos = 2
+    if pos >= n:
+        raise truncated("after the magic number, before the width")
+    if b[pos] not in _WS_SET and b[pos] != 0x23:
+        raise _err(label, f"bad PGM header: expected whitespace after {magic}, "
+                          f"found {b[pos:pos + 8]!r}")
+
+    def skip_comment(p: int, where: str) -> int:
+        # p at '#': skip through the next CR or LF
+        q = p + 1
+        while q < n and b[q] not in (0x0A, 0x0D):
+            q += 1
+        if q >= n:
+            raise truncated(f"inside a comment {where}")
+        return q + 1
+
+    values = []
+    for name in ("width", "height", "maxval"):
+        where = f"before the {name}"
+        while pos < n:
+            c = b[pos]
+            if c in _WS_SET:
+                pos += 1
+            elif c == 0x23:
+                pos = skip_comment(pos, where)
+            else:
+                break
+        if pos >= n:
+            raise truncated(where)
+        start = pos
+        while pos < n and b[pos] in _DIGITS:
+            pos += 1
+        tok = b[start:pos]
+        if pos < n and b[pos] not in _WS_SET and b[pos] != 0x23:
+            end = pos
+            while end < n and end - start < 16 and b[end] not in _WS_SET and b[end] != 0x23:
+                end += 1
+            raise _err(label, f"bad PGM header: expected the {name} as a positive decimal "
+                              f"integer, found {b[start:end]!r}")
+        if not tok:
+            raise _err(label, f"bad PGM header: expected the {name}, found nothing")
+        digits = tok.lstrip(b"0")
+        if len(digits) > 15:
+            raise _err(label, f"bad PGM header: {name} {tok[:20].decode()}... is too large")
+        if pos >= n and name != "maxval":
+            raise truncated(f"after the {name}")
+        values.append(int(tok))
+    w, h, maxval = values
+    if w == 0 or h == 0:
+        raise _err(label, f"bad PGM header: expected width and height >= 1, found {w}×{h}")
+    if not 1 <= maxval <= 65535:
+        raise _err(label, f"bad PGM header: expected maxval 1..65535, found {maxval}")
+    # raster delimiter: comments may still come, then exactly one whitespace byte
+    after_comment = False
+    while pos < n and b[pos] == 0x23:
+        pos = skip_comment(pos, "after the maxval")
+        after_comment = True
+    if pos >= n:
+        if not complete:
+            raise truncated("after the maxval")
+        off = n
+    elif b[pos] in _WS_SET:
+        off = pos + 1
+    else:  # only reachable right after a comment: lenient, the raster starts here
+        assert after_comment
+        off = pos
+    return magic, w, h, maxval, off
+
+
+def _pgm_core(label: str, size: int, read_at: Callable[[int, int | None], bytes],
+              max_bytes: int | None):
+    head = read_at(0, _PGM_HEADER_MAX)
+    complete = len(head) >= size
+    magic, w, h, maxval, off = _pgm_header(label, head, complete)
+    nsamp = w * h
+    remaining = max(size - off, 0)
+    _check_memory(label, nsamp, max_bytes, extra=remaining if magic == "P2" else 0)
+    warn: list[str] = []
+    if magic == "P5":
+        bps = 1 if maxval < 256 else 2
+        expected = nsamp * bps
+        if remaining < expected:
+            raise _err(label, f"truncated PGM raster: expected {expected} bytes "
+                              f"({w}×{h} samples × {bps} byte{'s' if bps > 1 else ''}), "
+                              f"found {remaining}")
+        raw = read_at(off, expected)
+        if len(raw) < expected:  # file shrank meanwhile
+            raise _err(label, f"truncated PGM raster: expected {expected} bytes, found {len(raw)}")
+        arr = np.frombuffer(raw, dtype=np.uint8 if bps == 1 else ">u2").reshape(h, w)
+        extra = remaining - expected
+        if extra > 0:
+            tail = read_at(off + expected, 64)
+            if tail[:1] == b"P" and tail[1:2] in b"123456":
+                warn.append(f"{label}: {extra} bytes after the first image (another netpbm "
+                            "image?) ignored; only the first image is read")
+            elif extra > 64 or tail.strip(_WS):
+                warn.append(f"{label}: {extra} bytes of extra data after the first image ignored")
+    else:
+        text = read_at(off, None)
+        if b"#" in text:
+            text = re.sub(rb"#[^\r\n]*", b" ", text)
+        bad = re.search(rb"[^0-9 \t\n\x0b\x0c\r]", text)
+        if bad is not None:
+            s, e = bad.start(), bad.start()
+            while s > 0 and text[s - 1] not in _WS_SET:
+                s -= 1
+            while e < len(text) and text[e] not in _WS_SET and e - s < 16:
+                e += 1
+            index = len(text[:s].split())
+            if index < nsamp:
+                raise _err(label, f"bad P2 raster: expected decimal samples 0..{maxval}, found "
+                                  f"{text[s:e]!r} as sample {index} (row {index // w}, "
+                                  f"col {index % w})")
+            tokens = text[:s].split()
+            warn.append(f"{label}: extra data after the first image ignored")
+        else:
+            tokens = text.split()
+        if len(tokens) < nsamp:
+            raise _err(label, f"truncated P2 raster: expected {nsamp} samples ({w}×{h}), "
+                              f"found {len(tokens)}")
+        if len(tokens) > nsamp and not warn:
+            warn.append(f"{label}: {len(tokens) - nsamp} extra values after the first image "
+                        "ignored")
+        tokens = tokens[:nsamp]
+        if max(map(len, tokens)) > 6:
+            tokens = [t.lstrip(b"0") or b"0" for t in tokens]
+            for i, t in enumerate(tokens):
+                if len(t) > 6:
+                    raise _err(label, f"bad P2 raster: sample {t[:12].decode()}... at row {i // w}, "
+                                      f"col {i % w} exceeds maxval {maxval}")
+        arr = np.array(tokens).astype(np.int64).reshape(h, w)
+    over = arr > maxval
+    if over.any():
+        i = int(np.flatnonzero(over)[0])
+        r, c = divmod(i, w)
+        raise _err(label, f"bad PGM raster: sample {int(arr[r, c])} at row {r}, col {c} exceeds "
+                          f"maxval {maxval} ({int(over.sum())} such samples)")
+    out = arr.astype(np.uint8 if maxval < 256 else np.uint16)
+    info = {"maxval": maxval, "format": magic, "warnings": warn}
+    return out, info
+
+
+def parse_pgm(data: bytes, path: str = "<bytes>", *, max_bytes: int | None = None):
+    """Parse a PGM (P2 or P5) held in memory.
+
+    Returns ``(samples, info)``: ``samples`` is a (rows, cols) uint8 (maxval < 256) or uint16
+    array of the raw samples; ``info`` is ``{"maxval", "format", "warnings"}``.  Any problem
+    raises :class:`InputError` naming ``path``; sizes are checked before allocating.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise _err(path, f"expected PGM bytes, found {type(data).__name__}")
+    data = bytes(data)
+    if not data:
+        raise _err(path, "empty file (0 bytes); expected a PGM image")
+
+    def read_at(off, n):
+        return data[off:] if n is None else data[off:off + n]
+
+    return _pgm_core(path, len(data), read_at, max_bytes)
+
+
+def _read_pgm_file(path, label: str, max_bytes):
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        def read_at(off, n):
+            f.seek(off)
+            return f.read() if n is None else f.read(n)
+        return _pgm_core(label, size, read_at, max_bytes)
+
+
+# --------------------------------------------------------------------------- RGB decoders
+
+def _rgb_channels(rgb, path: str):
+    try:
+        a = np.asarray(rgb)
+    except Exception as e:  # ragged lists and the like
+        raise _err(path, f"expected an RGB(A) array of shape (rows, cols, 3|4), "
+                         f"found an object numpy cannot read as an array ({type(e).__name__})")
+    if a.ndim != 3 or a.shape[2] not in (3, 4):
+        raise _err(path, f"expected an RGB(A) array of shape (rows, cols, 3|4), found shape "
+                         f"{tuple(a.shape)}")
+    if a.dtype.kind in "ui":
+        if a.size and (int(a.min()) < 0 or int(a.max()) > 255):
+            raise _err(path, f"expected 8-bit channel values 0..255, found "
+                             f"{int(a.min())}..{int(a.max())}")
+        a = a.astype(np.int64)
+    elif a.dtype.kind == "f":
+        if a.size:
+            if not np.isfinite(a).all():
+                raise _err(path, "expected 8-bit channel values 0..255, found NaN or Inf")
+            if a.min() < 0 or a.max() > 255 or (a != np.floor(a)).any():
+                raise _err(path, "expected integer channel values 0..255, found "
+                                 f"{float(a.min())}..{float(a.max())} or fractions")
+        a = a.astype(np.int64)
+    else:
+        raise _err(path, f"expected an 8-bit integer RGB(A) array, found dtype {a.dtype}")
+    alpha = a[:, :, 3] if a.shape[2] == 4 else None
+    return a[:, :, 0], a[:, :, 1], a[:, :, 2], alpha
+
+
+def decode_terrain_rgb(rgb, path: str = "<array>") -> np.ndarray:
+    """Mapbox Terrain-RGB: h = −10000 + (R·65536 + G·256 + B)·0.1 metres.
+
+    ``rgb`` is channels-last: shape (rows, cols, 3) or (rows, cols, 4), values 0..255 (any
+    integer dtype, or floats holding integers).  Returns (rows, cols) float64; with an alpha
+    channel, samples of alpha 0 are NaN.  Computed as (v − 100000) / 10 — one correctly rounded
+    division, the closest double to the exact decimal height.  Bad shapes, dtypes or values
+    raise :class:`InputError` naming ``path``.
+    """
+    r, g, b, alpha = _rgb_channels(rgb, path)
+    v = r * 65536 + g * 256 + b
+    h = (v - 100000).astype(np.float64) / 10.0
+    if alpha is not None:
+        h[alpha == 0] = np.nan
+    return h
+
+
+def decode_terrarium(rgb, path: str = "<array>") -> np.ndarray:
+    """Terrarium: h = R·256 + G + B/256 − 32768 metres (exact in float64).
+
+    Same input convention and errors as :func:`decode_terrain_rgb`.
+    """
+    r, g, b, alpha = _rgb_channels(rgb, path)
+    h = (r * 256 + g - 32768).astype(np.float64) + b.astype(np.float64) / 256.0
+    if alpha is not None:
+        h[alpha == 0] = np.nan
+    return h
+
+
+# --------------------------------------------------------------------------- rasterio
+
+def _gdal_cause(e: BaseException) -> str:
+    parts: list[str] = []
+    seen = set()
+    cur: BaseException | None = e
+    while cur is not None and id(cur) not in seen:
+        seen.add(id(cur))
+        msg = _one_line(str(cur)) or type(cur).__name__
+        if msg not in parts and "See previous exception" not in msg:
+            parts.append(msg)
+        cur = cur.__cause__ or cur.__context__
+    return "; ".join(parts) or type(e).__name__
+
+
+def _is_rgb(ds) -> bool:
+    """3 or 4 uint8 bands: can be decoded with --encoding."""
+    return ds.count in (3, 4) and all(dt == "uint8" for dt in ds.dtypes)
+
+
+def _is_rgb_image(ds) -> bool:
+    """An RGB(A) picture format (PNG, JPEG, WebP): needs --encoding (or --band)."""
+    return _is_rgb(ds) and ds.driver in ("PNG", "JPEG", "WEBP")
+
+
+def _is_gray_alpha(ds) -> bool:
+    try:
+        from rasterio.enums import ColorInterp
+        return ds.count == 2 and ds.colorinterp[1] == ColorInterp.alpha
+    except Exception:
+        return False
+
+
+def _open_checks(path, label: str) -> None:
+    if isinstance(path, str) and (path.startswith("/vsi") or "://" in path):
+        raise _err(label, "only local files are read (no /vsi paths or URLs)")
+    if not os.path.exists(path):
+        raise _err(label, "no such file")
+    if os.path.isdir(path):
+        raise _err(label, "is a directory; expected a raster file")
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as f:
+            f.read(1)
+    except OSError as e:
+        raise _err(label, f"cannot open: {e.strerror or e}")
+    if size == 0:
+        raise _err(label, "empty file (0 bytes); expected a raster (GeoTIFF, PNG, PGM, ...)")
+
+
+def _looks_pgm(path) -> bool:
+    if Path(path).suffix.lower() in (".pgm", ".pnm"):
+        return True
+    with open(path, "rb") as f:
+        return f.read(2) in (b"P2", b"P5")
+
+
+def _raster_read(path, label, *, band, encoding, max_bytes, for_mask=False):
+    """Read one band (or decode RGB) with rasterio. Returns a dict of raw results."""
+    import rasterio
+    from rasterio.errors import NotGeoreferencedWarning
+
+    out: dict[str, Any] = {"warnings": []}
+    with _warnings.catch_warnings(record=True) as caught:
+        _warnings.simplefilter("always")
+        try:
+            with rasterio.Env(GTIFF_POINT_GEO_IGNORE=False):
+                try:
+                    ds = rasterio.open(path, sharing=False)
+                except MemoryError:
+                    raise
+                except Exception as e:
+                    raise _err(label, f"not a readable raster: {_gdal_cause(e)}") from e
+                with ds:
+                    _raster_from_ds(ds, label, out, band=band, encoding=encoding,
+                                    max_bytes=max_bytes, for_mask=for_mask)
+        finally:
+            not_geo = False
+            for w in caught:
+                if issubclass(w.category, NotGeoreferencedWarning):
+                    not_geo = True
+                elif getattr(w.category, "__module__", "").startswith("rasterio"):
+                    out["warnings"].append(f"{label}: {_one_line(str(w.message))}")
+            out["not_georeferenced"] = not_geo
+    return out
+
+
+def _raster_from_ds(ds, label, out, *, band, encoding, max_bytes, for_mask):
+    from rasterio.enums import MaskFlags
+
+    if ds.driver in _REFUSED_DRIVERS:
+        raise _err(label, f"{ds.driver} files are refused (they can read other files); "
+                          "expected a raster file such as GeoTIFF or PNG")
+    rows, cols, count = int(ds.height), int(ds.width), int(ds.count)
+    if count < 1 or rows < 1 or cols < 1:
+        raise _err(label, f"raster has no pixels ({rows}×{cols}, {count} bands)")
+    out["shape"] = (rows, cols)
+    try:
+        out["transform"] = ds.transform
+        out["crs"] = ds.crs.to_wkt() if ds.crs else None
+    except MemoryError:
+        raise
+    except Exception as e:
+        raise _err(label, f"cannot read georeferencing: {_gdal_cause(e)}") from e
+    out["driver"] = ds.driver
+    rgb = (not for_mask) and _is_rgb(ds)
+    use_decode = rgb and encoding is not None
+    if (not for_mask) and _is_rgb_image(ds) and encoding is None and band is None:
+        raise _err(label, f"an RGB(A) image needs --encoding terrain-rgb or --encoding terrarium "
+                          f"(found {count} uint8 bands; or pick one band with --band)")
+    if band is not None and band > count:
+        raise _err(label, f"band {band} requested, but the raster has {count} "
+                          f"band{'s' if count != 1 else ''}")
+    if use_decode:
+        if band is not None:
+            out["warnings"].append(f"{label}: --band {band} ignored with --encoding {encoding}")
+        b = 1
+    else:
+        b = band if band is not None else 1
+        if band is None and count > 1 and not _is_gray_alpha(ds) and not for_mask:
+            out["warnings"].append(f"{label}: has {count} bands; using band 1 "
+                                   "(choose with --band)")
+    dtype = ds.dtypes[b - 1]
+    if not use_decode and ("complex" in dtype or np.dtype(dtype).kind not in "uif"):
+        raise _err(label, f"unsupported dtype {dtype} (band {b}); expected an integer or real "
+                          "height band")
+    out["dtype"], out["band"] = dtype, b
+    nod = ds.nodatavals[b - 1]
+    out["nodata"] = None if nod is None else float(nod)
+    _check_memory(label, rows * cols, max_bytes)
+    try:
+        if use_decode:
+            data = ds.read()
+            rgb_arr = np.moveaxis(data, 0, -1)
+            dec = decode_terrain_rgb if encoding == "terrain-rgb" else decode_terrarium
+            z = dec(rgb_arr, label)
+            valid = np.isfinite(z)
+            if count == 3 and ds.mask_flag_enums[0] != [MaskFlags.all_valid]:
+                valid &= ds.read_masks(1) != 0
+            out["encoding"] = encoding
+            out["raw"] = z
+            out["valid"] = valid
+            return
+        arr = ds.read(b)
+        valid = np.ones(arr.shape, dtype=bool)
+        flags = ds.mask_flag_enums[b - 1]
+        if MaskFlags.per_dataset in flags or MaskFlags.alpha in flags or \
+                (MaskFlags.nodata not in flags and MaskFlags.all_valid not in flags):
+            valid &= ds.read_masks(b) != 0
+    except InputError:
+        raise
+    except MemoryError:
+        raise
+    except Exception as e:
+        raise _err(label, f"cannot read band {b}: {_gdal_cause(e)}") from e
+    if nod is not None and not math.isnan(nod):
+        with np.errstate(invalid="ignore"):
+            valid &= arr != nod
+    if arr.dtype.kind == "f":
+        valid &= ~np.isnan(arr)
+    out["raw"] = arr
+    out["valid"] = valid
+
+
+# --------------------------------------------------------------------------- read
+
+def read(path, *, band: int | None = None, encoding: str | None = None, z_scale: float = 1.0,
+         cell_size: float = 1.0, max_bytes: int | None = None) -> HeightField:
+    """Read a height field.
+
+    ``.pgm``/``.pnm`` files or files starting with ``P2``/``P5`` go to the own PGM parser;
+    everything else goes to rasterio (GeoTIFF, PNG, any GDAL raster except VRT).
+
+    - ``band``: 1-based band (default 1; a multi-band raster without it gets a warning).
+    - ``encoding``: ``"terrain-rgb"`` or ``"terrarium"`` to decode an RGB(A) uint8 raster; an
+      RGB(A) PNG with neither ``encoding`` nor ``band`` is an InputError naming
+      ``--encoding``; an explicit ``band`` reads that channel as plain heights.  Ignored for
+      inputs that are not RGB(A).
+    - heights = samples × ``z_scale``; invalid samples (nodata, mask, NaN, alpha 0) are NaN
+      and False in ``valid``.
+    - ``cell_size`` is stored in the field (used for rasters without georeferencing).
+    - memory: meshing is estimated at ``BYTES_PER_SAMPLE`` = 64 bytes per sample; from the
+      header, before any pixel is read, ``rows × cols × 64`` must fit in ``max_bytes`` (when
+      given) and in the available memory, else InputError "needs about X GiB, Y GiB available".
+    """
+    _check_params(band, encoding, z_scale, cell_size)
+    label = _label(path)
+    _open_checks(path, label)
+    z_scale = float(z_scale)
+    warn: list[str] = []
+    meta: dict[str, Any] = {}
+    if _looks_pgm(path):
+        if band is not None and band != 1:
+            raise _err(label, f"band {band} requested, but a PGM has 1 band")
+        samples, info = _read_pgm_file(path, label, max_bytes)
+        warn += info["warnings"]
+        meta.update(maxval=info["maxval"], format=info["format"])
+        raw = samples
+        valid = np.ones(samples.shape, dtype=bool)
+        transform = crs = nodata = None
+        dtype, b = str(samples.dtype), 1
+    else:
+        res = _raster_read(path, label, band=band, encoding=encoding, max_bytes=max_bytes)
+        warn += res["warnings"]
+        raw, valid = res["raw"], res["valid"]
+        crs, nodata, dtype, b = res["crs"], res["nodata"], res["dtype"], res["band"]
+        t = res["transform"]
+        if res["not_georeferenced"] or (crs is None and t.is_identity):
+            transform = None
+        else:
+            transform = t
+        meta["driver"] = res["driver"]
+        if "encoding" in res:
+            meta["encoding"] = res["encoding"]
+    rows, cols = raw.shape
+    if rows < 2 or cols < 2:
+        raise _err(label, f"too small to mesh: {rows}×{cols}; need at least 2×2")
+    if raw.dtype.kind == "f":
+        inf = np.isinf(raw) & valid
+        if inf.any():
+            r, c = np.argwhere(inf)[0]
+            raise _err(label, f"{int(inf.sum())} samples are ±Inf (first at row {r}, col {c}); "
+                              "expected finite heights (or declare Inf as nodata)")
+    with np.errstate(invalid="ignore", over="ignore"):  # signalling NaNs raise "invalid"
+        z = raw.astype(np.float64)
+    if z_scale != 1.0:
+        with np.errstate(over="ignore", invalid="ignore"):
+            z *= z_scale
+        bad = ~np.isfinite(z) & valid
+        if bad.any():
+            raise _err(label, f"heights overflow after --z-scale {z_scale:g} "
+                              f"({int(bad.sum())} samples)")
+    z[~valid] = np.nan
+    field = HeightField(z=z, valid=valid, transform=transform, crs=crs, nodata=nodata,
+                        dtype=dtype, path=label, band=b, cell_size=float(cell_size),
+                        warnings=warn, meta=meta)
+    if not field.valid_cells().any():
+        raise _err(label, f"no valid cell: no 2×2 block of valid samples "
+                          f"({field.valid_samples} valid samples of {rows * cols})")
+    return field
+
+
+# --------------------------------------------------------------------------- summary
+
+def _json_num(x):
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def raster_summary(field: HeightField) -> dict:
+    """JSON-safe summary: shape, dtype, crs, transform [a,b,c,d,e,f] or None, nodata, min,
+    max (over valid samples, None when there are none), valid_samples.  NaN/Inf → None."""
+    t = field.transform
+    tl = None if t is None else [float(v) for v in tuple(t)[:6]]
+    zv = field.z[field.valid]
+    return {
+        "shape": [int(field.z.shape[0]), int(field.z.shape[1])],
+        "dtype": str(field.dtype),
+        "crs": field.crs,
+        "transform": tl,
+        "nodata": _json_num(field.nodata),
+        "min": _json_num(zv.min()) if zv.size else None,
+        "max": _json_num(zv.max()) if zv.size else None,
+        "valid_samples": int(field.valid_samples),
+    }
+
+
+# --------------------------------------------------------------------------- region
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _ring(label: str, ring, geographic: bool) -> np.ndarray:
+    if not isinstance(ring, list) or len(ring) < 3:
+        raise _err(label, f"bad GeoJSON: expected a linear ring of at least 4 positions, "
+                          f"found {type(ring).__name__ if not isinstance(ring, list) else len(ring)}")
+    pts = []
+    for p in ring:
+        if not isinstance(p, list) or len(p) < 2 or not all(_num(v) for v in p[:2]):
+            raise _err(label, f"bad GeoJSON: expected a position [lon, lat], found "
+                              f"{json.dumps(p)[:40]}")
+        pts.append((float(p[0]), float(p[1])))
+    a = np.array(pts, dtype=np.float64)
+    if geographic and ((np.abs(a[:, 0]) > 180).any() or (np.abs(a[:, 1]) > 90).any()):
+        raise _err(label, f"bad GeoJSON: coordinates must be longitude/latitude in degrees "
+                          f"(RFC 7946), found ({a[0, 0]:g}, {a[0, 1]:g}); projected coordinates "
+                          "need a mask raster instead")
+    if not np.array_equal(a[0], a[-1]):
+        a = np.vstack([a, a[:1]])  # lenient: close the ring
+    if len(a) < 4:
+        raise _err(label, "bad GeoJSON: a linear ring needs at least 4 positions")
+    return a
+
+
+def _polygons(label: str, obj, geographic: bool, out: list, depth: int = 0) -> None:
+    if depth > 32:
+        raise _err(label, "bad GeoJSON: expected Polygon geometries, found collections nested "
+                          "more than 32 deep")
+    if not isinstance(obj, dict):
+        found = {list: "a list", str: "a string", type(None): "null", bool: "a boolean"}.get(
+            type(obj), "a number")
+        raise _err(label, "bad GeoJSON: expected Polygon, MultiPolygon, Feature or "
+                          f"FeatureCollection objects, found {found}")
+    t = obj.get("type")
+    if t == "FeatureCollection":
+        feats = obj.get("features")
+        if not isinstance(feats, list):
+            raise _err(label, "bad GeoJSON: a FeatureCollection needs a 'features' list")
+        for f in feats:
+            _polygons(label, f, geographic, out, depth + 1)
+    elif t == "Feature":
+        g = obj.get("geometry")
+        if g is not None:
+            _polygons(label, g, geographic, out, depth + 1)
+    elif t == "GeometryCollection":
+        gs = obj.get("geometries")
+        if not isinstance(gs, list):
+            raise _err(label, "bad GeoJSON: a GeometryCollection needs a 'geometries' list")
+        for g in gs:
+            _polygons(label, g, geographic, out, depth + 1)
+    elif t in ("Polygon", "MultiPolygon"):
+        coords = obj.get("coordinates")
+        polys = [coords] if t == "Polygon" else coords
+        if not isinstance(coords, list):
+            raise _err(label, f"bad GeoJSON: a {t} needs a 'coordinates' list")
+        for poly in polys:
+            if not isinstance(poly, list) or not poly:
+                raise _err(label, f"bad GeoJSON: a polygon needs a list of rings, found "
+                                  f"{json.dumps(poly)[:40]}")
+            out.append([_ring(label, r, geographic) for r in poly])
+    else:
+        raise _err(label, f"bad GeoJSON: expected Polygon, MultiPolygon, Feature or "
+                          f"FeatureCollection, found type {str(t)[:40]!r}")
+
+
+def _densify(ring: np.ndarray, step: float) -> np.ndarray:
+    seg = np.diff(ring, axis=0)
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    k = np.maximum(np.ceil(length / step).astype(np.int64), 1)
+    parts = []
+    for i in range(len(seg)):
+        t = np.arange(k[i])[:, None] / k[i]
+        parts.append(ring[i] + t * seg[i])
+    parts.append(ring[-1:])
+    return np.vstack(parts)
+
+
+def _geojson_region(path, label: str, data: bytes, field: HeightField) -> np.ndarray:
+    import pyproj
+    import shapely
+    from rasterio.features import rasterize
+    from shapely.geometry import Polygon
+
+    try:
+        obj = json.loads(data.decode("utf-8-sig"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as e:
+        raise _err(label, f"not valid GeoJSON: {type(e).__name__}: {e}")
+    if field.transform is None or not field.crs:
+        raise _err(label, f"a GeoJSON region (longitude/latitude) needs an input with a CRS and "
+                          f"a geotransform; {field.path or 'the input'} has "
+                          f"{'no CRS' if field.transform is not None else 'no georeferencing'}"
+                          " (use a mask raster on the input's grid instead)")
+    src_crs = "OGC:CRS84"
+    geographic = True
+    legacy = obj.get("crs") if isinstance(obj, dict) else None
+    if isinstance(legacy, dict) and isinstance(legacy.get("properties"), dict):
+        name = legacy["properties"].get("name")
+        if isinstance(name, str):  # pre-RFC-7946 "crs" member: honoured (lenient)
+            try:
+                c = pyproj.CRS.from_user_input(name)
+            except Exception:
+                raise _err(label, f"bad GeoJSON: unknown crs {name[:60]!r}")
+            if not c.is_geographic:
+                src_crs, geographic = c, False
+    polys: list = []
+    _polygons(label, obj, geographic, polys)
+    if not polys:
+        raise _err(label, "bad GeoJSON: no Polygon or MultiPolygon geometry found")
+    try:
+        dst = pyproj.CRS.from_wkt(field.crs)
+        tr = pyproj.Transformer.from_crs(src_crs, dst, always_xy=True)
+    except Exception as e:
+        raise _err(label, f"cannot transform GeoJSON coordinates to the input's CRS: {e}")
+    allpts = np.vstack([r for p in polys for r in p])
+    extent = float(np.max(allpts.max(axis=0) - allpts.min(axis=0)))
+    nseg = len(allpts)
+    step = max(0.01 if geographic else extent / 256.0, extent / max(1.0, 2e5 / max(nseg, 1)),
+               1e-9)
+    shapes = []
+    for rings in polys:
+        proj = []
+        for r in rings:
+            d = _densify(r, step)
+            with _warnings.catch_warnings():
+                _warnings.simplefilter("ignore")
+                x, y = tr.transform(d[:, 0], d[:, 1])
+            x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+            if not (np.isfinite(x).all() and np.isfinite(y).all()):
+                raise _err(label, "GeoJSON coordinates fall outside the input CRS's area")
+            proj.append(np.column_stack([x, y]))
+        try:
+            g = Polygon(proj[0], proj[1:])
+            if not g.is_valid:
+                g = shapely.make_valid(g)
+        except Exception as e:
+            raise _err(label, f"bad GeoJSON polygon: {e}")
+        if not g.is_empty:
+            shapes.append((g, 1))
+    if not shapes:
+        raise _err(label, "bad GeoJSON: every polygon is empty")
+    try:
+        mask = rasterize(shapes, out_shape=field.shape, transform=field.transform, fill=0,
+                         default_value=1, dtype="uint8", all_touched=False)
+    except Exception as e:
+        raise _err(label, f"cannot rasterize the region: {_gdal_cause(e)}")
+    return mask.astype(bool)
+
+
+def _mask_region(path, label: str, field: HeightField) -> np.ndarray:
+    if _looks_pgm(path):
+        arr, _ = _read_pgm_file(path, label, None)
+        valid = np.ones(arr.shape, dtype=bool)
+    else:
+        res = _raster_read(path, label, band=None, encoding=None, max_bytes=None, for_mask=True)
+        arr, valid = res["raw"], res["valid"]
+    if tuple(arr.shape) != tuple(field.shape):
+        raise _err(label, f"mask raster is {arr.shape[0]}×{arr.shape[1]}; expected the input's "
+                          f"grid {field.shape[0]}×{field.shape[1]}")
+    with np.errstate(invalid="ignore"):
+        inside = (arr != 0) & valid
+    if arr.dtype.kind == "f":
+        inside &= ~np.isnan(arr)
+    return inside
+
+
+def read_region(path, field: HeightField) -> np.ndarray:
+    """``--region FILE`` → (rows, cols) bool, True for samples inside the region.
+
+    GeoJSON (RFC 7946: longitude/latitude WGS84; Polygon, MultiPolygon, Feature,
+    FeatureCollection, GeometryCollection of those) is projected to the field's CRS with pyproj
+    (edges densified, since they are straight in lon/lat) and rasterized on the field's grid: a
+    sample is inside when its pixel centre is inside a polygon.  A GeoJSON region needs a field
+    with a CRS and a transform; otherwise InputError (use a mask raster).  A legacy
+    (pre-RFC 7946) ``crs`` member naming a projected CRS is honoured.  A file that does not
+    start with ``{`` and is not ``.json``/``.geojson`` is a mask raster on the field's grid
+    (same shape): nonzero valid samples are inside.  A region covering no sample is an
+    InputError.
+    """
+    label = _label(path)
+    _open_checks(path, label)
+    with open(path, "rb") as f:
+        head = f.read(64)
+    is_json = Path(path).suffix.lower() in (".json", ".geojson") or \
+        head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"{")
+    if is_json:
+        size = os.path.getsize(path)
+        if size > 1 << 30:
+            raise _err(label, f"GeoJSON region too large ({size} bytes)")
+        with open(path, "rb") as f:
+            data = f.read()
+        mask = _geojson_region(path, label, data, field)
+    else:
+        mask = _mask_region(path, label, field)
+    if not mask.any():
+        raise _err(label, f"region covers no sample of {field.path or 'the input'} "
+                          f"({field.shape[0]}×{field.shape[1]}); expected at least one inside")
+    return mask
