@@ -1,0 +1,344 @@
+"""The command line through click's CliRunner: options, outputs, report, exit codes."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+import trimesh
+from click.testing import CliRunner
+from rasterio.transform import from_origin
+
+from heightmesh.cli import main
+from heightmesh.field import HeightField
+from heightmesh.mesh import GridMesh
+from heightmesh.readers import read
+from meshtest import assert_mesh_ok
+
+REPORT_KEYS = {
+    "version", "input", "output_crs", "parameters", "vertices", "triangles", "max_error",
+    "rms_error", "mean_error", "worst", "meshed_samples", "unmeshed_samples", "levels",
+    "seconds", "warnings",
+}
+
+
+def hill(rows=40, cols=56, seed=0):
+    y, x = np.mgrid[0:rows, 0:cols]
+    rng = np.random.default_rng(seed)
+    z = 80 * np.exp(-((x - cols * 0.4) ** 2 + (y - rows * 0.6) ** 2) / (0.08 * rows * cols))
+    z += 12 * np.sin(x / 5.0) * np.cos(y / 7.0) + rng.normal(0, 0.2, z.shape)
+    return np.round(z + 20, 1)
+
+
+def write_pgm(path, z, maxval=None):
+    zi = np.asarray(np.round(z), dtype=np.int64)
+    maxval = maxval or int(zi.max())
+    rows, cols = zi.shape
+    body = "\n".join(" ".join(str(v) for v in row) for row in zi)
+    Path(path).write_text(f"P2\n{cols} {rows}\n{maxval}\n{body}\n")
+    return path
+
+
+def write_tif(path, z, transform=None, crs=None, nodata=None, dtype="float32"):
+    rows, cols = z.shape
+    kw = dict(driver="GTiff", width=cols, height=rows, count=1, dtype=dtype)
+    if transform is not None:
+        kw["transform"] = transform
+    if crs is not None:
+        kw["crs"] = crs
+    if nodata is not None:
+        kw["nodata"] = nodata
+    with rasterio.open(path, "w", **kw) as ds:
+        ds.write(z.astype(dtype), 1)
+    return path
+
+
+def run(args, **kw):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False, **kw)
+
+
+@pytest.fixture
+def pgm(tmp_path):
+    return write_pgm(tmp_path / "hill.pgm", hill())
+
+
+def test_version_and_help():
+    r = run(["--version"])
+    assert r.exit_code == 0 and "heightmesh" in r.output
+    r = run(["--help"])
+    assert r.exit_code == 0
+    for code in ("0 ", "1 ", "2 ", "3 ", "4 ", "5 ", "130"):
+        assert code in r.output
+    r = run(["mesh", "--help"])
+    assert r.exit_code == 0
+    for opt in ("--max-error", "--target-error", "--delta-d", "--delta-lambda", "--alpha",
+                "--tau", "--levels", "--wavelet", "--denoise", "--region", "--emit-levels",
+                "--report", "--report-png", "--check", "--out-dir", "--format"):
+        assert opt in r.output
+
+
+def test_mesh_writes_every_format_and_a_true_report(tmp_path, pgm):
+    outs = [tmp_path / "m.glb", tmp_path / "m.obj", tmp_path / "m.ply"]
+    rep = tmp_path / "m.json"
+    args = ["mesh", pgm, "--max-error", "0.5", "--report", rep, "--check"]
+    for o in outs:
+        args += ["-o", o]
+    r = run(args)
+    assert r.exit_code == 0, r.output
+    report = json.loads(rep.read_text())
+    assert REPORT_KEYS <= set(report)
+    assert report["max_error"] <= 0.5
+    assert report["input"]["shape"] == [40, 56]
+    assert report["parameters"]["max_error"] == 0.5
+    assert report["parameters"]["target_error"] is None
+    assert {"read", "analyse", "mesh", "write", "total"} <= set(report["seconds"])
+    stages = [lv["stage"] for lv in report["levels"]]
+    assert stages[0] == "template" and stages[-1] == "complete" and "refine" in stages
+    # every output reads back with the reported counts, vertices on the samples
+    field = read(str(pgm))
+    for o in outs:
+        loaded = trimesh.load(o, process=False, force="mesh")
+        assert len(loaded.faces) == report["triangles"]
+    ply = trimesh.load(outs[2], process=False)
+    v = np.asarray(ply.vertices)
+    col = np.round(v[:, 0]).astype(int)
+    row = (39 - np.round(v[:, 1])).astype(int)
+    assert np.allclose(v[:, 0], col) and np.allclose(v[:, 2], field.z[row, col])
+    gm = GridMesh(np.stack([row, col], 1), np.asarray(ply.faces))
+    assert_mesh_ok(gm, field, max_error=0.5)
+
+
+def test_report_to_stdout_is_json(pgm, tmp_path):
+    r = CliRunner().invoke(main, ["mesh", str(pgm), "--max-error", "1", "-o",
+                                  str(tmp_path / "a.ply"), "--report", "-", "--quiet"])
+    assert r.exit_code == 0
+    rep = json.loads(r.stdout)
+    assert rep["max_error"] <= 1.0
+
+
+def test_reports_are_deterministic_but_for_seconds(pgm, tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    for d in (a, b):
+        assert run(["mesh", pgm, "--max-error", "0.7", "-o", d / "m.glb", "-o", d / "m.ply",
+                    "--report", d / "r.json", "-q"]).exit_code == 0
+    assert (a / "m.glb").read_bytes() == (b / "m.glb").read_bytes()
+    assert (a / "m.ply").read_bytes() == (b / "m.ply").read_bytes()
+    ra, rb = json.loads((a / "r.json").read_text()), json.loads((b / "r.json").read_text())
+
+    def strip(rep):
+        rep = dict(rep)
+        rep.pop("seconds")
+        rep["levels"] = [{k: v for k, v in lv.items() if k != "seconds"} for lv in rep["levels"]]
+        return rep
+
+    assert strip(ra) == strip(rb)
+
+
+def test_reruns_in_other_processes_are_byte_identical(tmp_path, pgm):
+    """Different folders and PYTHONHASHSEED: the same bytes."""
+    outs = []
+    for seed in ("1", "12345"):
+        d = tmp_path / f"run{seed}"
+        d.mkdir()
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        subprocess.run([sys.executable, "-m", "heightmesh.cli", "mesh", str(pgm), "--max-error",
+                        "0.5", "-o", "m.glb", "-q"], cwd=d, env=env, check=True)
+        outs.append((d / "m.glb").read_bytes())
+    assert outs[0] == outs[1]
+
+
+def test_no_error_option_reports_the_measured_error(pgm, tmp_path):
+    rep = tmp_path / "r.json"
+    assert run(["mesh", pgm, "-o", tmp_path / "m.ply", "--report", rep, "-q"]).exit_code == 0
+    report = json.loads(rep.read_text())
+    assert report["levels"][-1]["stage"] == "refine" and report["levels"][-1]["level"] == 0
+    field = read(str(pgm))
+    ply = trimesh.load(tmp_path / "m.ply", process=False)
+    v = np.asarray(ply.vertices)
+    gm = GridMesh(np.stack([(39 - np.round(v[:, 1])).astype(int), np.round(v[:, 0]).astype(int)], 1),
+                  np.asarray(ply.faces))
+    from heightmesh.evaluate import evaluate
+
+    assert evaluate(gm, field)["max_error"] == pytest.approx(report["max_error"], abs=1e-9)
+    assert_mesh_ok(gm, field)
+
+
+def test_target_error_stops_at_first_level_meeting_it(pgm, tmp_path):
+    rep = tmp_path / "r.json"
+    assert run(["mesh", pgm, "--target-error", "60", "-o", tmp_path / "m.ply", "--report", rep,
+                "-q"]).exit_code == 0
+    levels = json.loads(rep.read_text())["levels"]
+    refined = [lv for lv in levels if lv["stage"] == "refine"]
+    assert refined[-1]["max_error"] <= 60
+    assert all(lv["max_error"] > 60 for lv in refined[:-1])
+
+
+def test_georeferenced_with_nodata(tmp_path):
+    z = hill(30, 40).astype("float32")
+    z[5:12, 8:15] = -9999
+    tif = write_tif(tmp_path / "geo.tif", z, transform=from_origin(500000, 5000300, 10, 10),
+                    crs="EPSG:32633", nodata=-9999)
+    rep = tmp_path / "r.json"
+    r = run(["mesh", tif, "--max-error", "0.5", "-o", tmp_path / "m.ply", "--report", rep,
+             "--check", "-q"])
+    assert r.exit_code == 0, r.output
+    report = json.loads(rep.read_text())
+    assert "32633" in report["output_crs"] or "UTM zone 33N" in report["output_crs"]
+    assert report["max_error"] <= 0.5
+    ply = trimesh.load(tmp_path / "m.ply", process=False)
+    v = np.asarray(ply.vertices)
+    # pixel centres: x = 500000 + 10*(col + 0.5)
+    col = (v[:, 0] - 500000) / 10 - 0.5
+    row = (5000300 - v[:, 1]) / 10 - 0.5
+    assert np.allclose(col, np.round(col)) and np.allclose(row, np.round(row))
+    field = read(str(tif))
+    gm = GridMesh(np.stack([np.round(row).astype(int), np.round(col).astype(int)], 1),
+                  np.asarray(ply.faces))
+    assert_mesh_ok(gm, field, max_error=0.5)
+
+
+def test_batch_out_dir_formats_and_one_failure(tmp_path):
+    a = write_pgm(tmp_path / "a.pgm", hill(seed=1))
+    b = write_pgm(tmp_path / "b.pgm", hill(seed=2))
+    bad = tmp_path / "c.pgm"
+    bad.write_text("P2\n3 3\n")
+    out = tmp_path / "out"
+    r = run(["mesh", a, b, bad, "--out-dir", out, "--format", "glb,obj", "--max-error", "1",
+             "--report", out / "{stem}.json"])
+    assert r.exit_code == 1
+    for stem in ("a", "b"):
+        assert (out / f"{stem}.glb").exists() and (out / f"{stem}.obj").exists()
+        assert json.loads((out / f"{stem}.json").read_text())["max_error"] <= 1
+    assert not (out / "c.glb").exists()
+    assert "c.pgm" in r.output and "2 of 3 inputs meshed" in r.output
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--max-error", "-1"], "--max-error"),
+    (["--alpha", "2"], "--alpha"),
+    (["--levels", "0"], "--levels"),
+    (["--wavelet", "nope"], "--wavelet"),
+    (["--bogus"], "--bogus"),
+    (["--crs", "EPSG:not-a-code"], "--crs"),
+])
+def test_bad_option_values_are_usage_errors(pgm, tmp_path, args, needle):
+    r = CliRunner().invoke(main, ["mesh", str(pgm), "-o", str(tmp_path / "m.glb")] + args)
+    assert r.exit_code == 2
+    assert needle in r.output
+
+
+def test_usage_rules_for_outputs(tmp_path, pgm):
+    other = write_pgm(tmp_path / "other.pgm", hill(seed=3))
+    sub = tmp_path / "x"
+    sub.mkdir()
+    same_stem = write_pgm(sub / "hill.pgm", hill(seed=4))
+    cases = [
+        ["mesh", pgm],  # no output
+        ["mesh", pgm, other, "-o", tmp_path / "m.glb"],  # -o with several inputs
+        ["mesh", pgm, same_stem, "--out-dir", tmp_path / "o"],  # same stem
+        ["mesh", pgm, other, "--out-dir", tmp_path / "o", "--report", tmp_path / "r.json"],
+        ["mesh", pgm, "-o", tmp_path / "m.xyz"],  # unknown format
+        ["mesh", pgm, "-o", tmp_path / "m.glb", "--emit-levels", tmp_path / "l.glb"],
+    ]
+    for args in cases:
+        r = CliRunner().invoke(main, [str(a) for a in args])
+        assert r.exit_code == 2, (args, r.output)
+
+
+def test_bad_input_exits_3_and_keeps_existing_output(tmp_path):
+    out = tmp_path / "m.glb"
+    out.write_bytes(b"old contents")
+    bad = tmp_path / "bad.pgm"
+    bad.write_text("P2\n4 4\n255\n1 2 3\n")
+    r = CliRunner().invoke(main, ["mesh", str(bad), "-o", str(out)])
+    assert r.exit_code == 3
+    assert "bad.pgm" in r.output and "Traceback" not in r.output
+    assert out.read_bytes() == b"old contents"
+    r = CliRunner().invoke(main, ["mesh", str(tmp_path / "missing.tif"), "-o", str(out)])
+    assert r.exit_code == 3 and "missing.tif" in r.output
+
+
+def test_unwritable_output_exits_4(pgm, tmp_path):
+    r = CliRunner().invoke(main, ["mesh", str(pgm), "-o", str(tmp_path / "no" / "such" / "m.glb")])
+    assert r.exit_code == 4
+    assert "m.glb" in r.output
+
+
+def test_check_and_triangle_cap_exit_1(pgm, tmp_path):
+    out = tmp_path / "m.glb"
+    r = CliRunner().invoke(main, ["mesh", str(pgm), "--max-error", "0.01", "--max-triangles", "50",
+                                  "-o", str(out)])
+    assert r.exit_code == 1
+    assert out.exists()  # the capped mesh is still written
+    assert "max-triangles" in r.output
+
+
+def test_internal_error_exits_5(pgm, tmp_path, monkeypatch):
+    import heightmesh.pipeline as pipeline
+
+    def boom(*a, **k):
+        raise ZeroDivisionError("synthetic bug")
+
+    monkeypatch.setattr(pipeline, "mesh", boom)
+    r = CliRunner().invoke(main, ["mesh", str(pgm), "-o", str(tmp_path / "m.glb")])
+    assert r.exit_code == 5
+    assert "internal error" in r.output and "Traceback" not in r.output
+
+
+def test_sigterm_exits_130_and_leaves_nothing(tmp_path):
+    big = write_pgm(tmp_path / "big.pgm", hill(400, 400))
+    out = tmp_path / "out.glb"
+    code = (
+        "import os, signal, threading, sys\n"
+        "from heightmesh.cli import main\n"
+        "threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGTERM)).start()\n"
+        f"sys.argv = ['heightmesh', 'mesh', {str(big)!r}, '--max-error', '0.0', '--delta-d', '0',"
+        f" '-o', {str(out)!r}]\n"
+        "main()\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 130, p.stderr
+    assert not out.exists()
+    assert [f.name for f in tmp_path.iterdir()] == ["big.pgm"]
+
+
+def test_emit_levels_writes_each_refined_level(pgm, tmp_path):
+    rep = tmp_path / "r.json"
+    r = run(["mesh", pgm, "--max-error", "1", "-o", tmp_path / "m.glb", "--emit-levels",
+             tmp_path / "lvl_{level}.ply", "--report", rep, "-q"])
+    assert r.exit_code == 0
+    report = json.loads(rep.read_text())
+    for lv in report["levels"]:
+        if lv["stage"] == "refine":
+            p = tmp_path / f"lvl_{lv['level']}.ply"
+            assert p.exists()
+            assert len(trimesh.load(p, process=False).faces) == lv["triangles"]
+
+
+def test_info_json(pgm):
+    r = run(["info", pgm, "--json"])
+    assert r.exit_code == 0
+    info = json.loads(r.output)
+    for k in ("shape", "dtype", "crs", "transform", "nodata", "min", "max", "valid_samples",
+              "suggested"):
+        assert k in info
+    assert set(info["suggested"]) >= {"levels", "delta_d", "tau"}
+    assert info["shape"] == [40, 56]
+
+
+def test_denoise_reports_original_errors(tmp_path):
+    rng = np.random.default_rng(0)
+    z = hill(48, 48) + rng.normal(0, 2.0, (48, 48))
+    tif = write_tif(tmp_path / "noisy.tif", z)
+    rep = tmp_path / "r.json"
+    assert run(["mesh", tif, "--denoise", "--max-error", "0.5", "-o", tmp_path / "m.ply",
+                "--report", rep, "-q"]).exit_code == 0
+    report = json.loads(rep.read_text())
+    assert report["max_error"] <= 0.5
+    assert report["original_max_error"] > report["max_error"]
+    assert report["original_rms_error"] > 0
