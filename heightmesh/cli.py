@@ -58,6 +58,13 @@ class HeightmeshGroup(click.Group):
         except KeyboardInterrupt:
             click.echo("heightmesh: interrupted", err=True)
             sys.exit(130)
+        except BrokenPipeError:
+            # the reader went away (`heightmesh info x --json | head`): not an error
+            try:
+                sys.stdout = open(os.devnull, "w")
+            except OSError:
+                pass
+            sys.exit(0)
         except CheckFailed as err:
             _fail(err, debug, 1)
         except InputError as err:
@@ -349,16 +356,12 @@ def mesh_cmd(ctx, inputs, outputs, out_dir, formats, emit_levels, normals, ascii
 
 
 def _register_audit():
-    try:
-        from .cli_audit import eval_cmd, regress_cmd
-    except ImportError:  # the audit commands live in their own module
-        return
+    # the audit commands live in their own module; it imports only click at load
+    from .cli_audit import eval_cmd, regress_cmd
+
     main.add_command(eval_cmd, "eval")
     main.add_command(regress_cmd, "regress")
 
 
 _register_audit()
 
-
-if __name__ == "__main__":  # pragma: no cover
-    main()

@@ -146,7 +146,7 @@ def test_reruns_in_other_processes_are_byte_identical(tmp_path, pgm):
         d = tmp_path / f"run{seed}"
         d.mkdir()
         env = dict(os.environ, PYTHONHASHSEED=seed)
-        subprocess.run([sys.executable, "-m", "heightmesh.cli", "mesh", str(pgm), "--max-error",
+        subprocess.run([sys.executable, "-m", "heightmesh", "mesh", str(pgm), "--max-error",
                         "0.5", "-o", "m.glb", "-q"], cwd=d, env=env, check=True)
         outs.append((d / "m.glb").read_bytes())
     assert outs[0] == outs[1]
