@@ -18,7 +18,7 @@ from numba import njit
 
 from .tin import (
     NLIVE, NT, NV, NVLIVE, add_vertex, flip, hpush, hremove, insert_sample, kill_tri,
-    link, make_tri, min_angle, nxt, orient, prv, quad_convex, scan_triangle,
+    link, make_tri, min_angle, nxt, orient, prv, quad_convex, scan_triangle, scan_triangle_limit,
     split_edge, update_error, incircle, MAXPOLY,
 )
 
@@ -238,13 +238,14 @@ def _tri_ok(vr, vc, ring, k, i, j, l):
 
 
 @njit(cache=True)
-def triangulate_hole(s, ring, k, mode, sx, sy, cost, choice):
+def triangulate_hole(s, ring, k, mode, sx, sy, cost, choice, limit=np.inf):
     """Best triangulation of the polygon ring[0..k-1] (CCW) by dynamic programming.
 
     mode 0: minimise the maximum vertical error (bound-keeping removal);
     mode 1: maximise the minimum angle (the criterion constrained Delaunay
     optimises; the result is then made locally Delaunay by flips).
-    Returns the optimal max cost (inf if no valid triangulation).
+    Returns the optimal max cost (inf if no valid triangulation). In mode 0
+    a triangle above ``limit`` is never used (and its scan stops early).
     """
     vr = s.vr
     vc = s.vc
@@ -269,7 +270,10 @@ def triangulate_hole(s, ring, k, mode, sx, sy, cost, choice):
                 b = ring[l]
                 c = ring[j]
                 if mode == 0:
-                    tc, w = scan_triangle(s.z, s.zs, s.ncols, vr[a], vc[a], vr[b], vc[b], vr[c], vc[c])
+                    tc, w = scan_triangle_limit(s.z, s.zs, s.ncols, vr[a], vc[a], vr[b], vc[b],
+                                                vr[c], vc[c], limit)
+                    if tc > limit:
+                        continue
                 else:
                     tc = -min_angle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], sx, sy)
                 m = max(sub, tc)
@@ -338,7 +342,8 @@ def remove_vertex(s, v, bound, mode, sx, sy, use_heap, ring, tris, cost, choice,
             for j in range(i + 1, k):
                 if ring[i] == ring[j]:
                     return False
-    best = triangulate_hole(s, ring, k, mode, sx, sy, cost, choice)
+    best = triangulate_hole(s, ring, k, mode, sx, sy, cost, choice,
+                            bound if (mode == 0 and bound >= 0.0) else np.inf)
     if best == INF:
         return False
     if mode == 0 and bound >= 0.0 and best > bound:
@@ -576,7 +581,7 @@ def removal_pass(s, delta_lambda, bound, sx, sy, use_heap, protect):
 
 
 @njit(cache=True)
-def _removal_cost(s, v, ring, tris, cost, choice):
+def _removal_cost(s, v, ring, tris, cost, choice, limit):
     k, closed = star(s, v, ring, tris)
     if k < 3:
         return INF
@@ -594,7 +599,7 @@ def _removal_cost(s, v, ring, tris, cost, choice):
             for j in range(i + 1, k):
                 if ring[i] == ring[j]:
                     return INF
-    return triangulate_hole(s, ring, k, 0, 1.0, 1.0, cost, choice)
+    return triangulate_hole(s, ring, k, 0, 1.0, 1.0, cost, choice, limit)
 
 
 @njit(cache=True)
@@ -616,15 +621,24 @@ def decimate(s, bound, protect, use_heap):
     for v in range(nv):
         if s.vhe[v] < 0 or protect[v]:
             continue
-        c = _removal_cost(s, v, ring, tris, cost, choice)
+        c = _removal_cost(s, v, ring, tris, cost, choice, bound)
         if c <= bound:
             key[v] = -c
             hpush(key, tie, heap, pos, hc, 0, v)
     removed = 0
     nbr = np.empty(MAXPOLY, np.int64)
+    dirty = np.zeros(nv, np.uint8)
     while hc[0] > 0:
         v = heap[0]
         hremove(key, tie, heap, pos, hc, 0, v)
+        if dirty[v]:
+            # its star changed since it was costed: cost it again, queue it again
+            dirty[v] = 0
+            c = _removal_cost(s, v, ring, tris, cost, choice, bound)
+            if c <= bound:
+                key[v] = -c
+                hpush(key, tie, heap, pos, hc, 0, v)
+            continue
         k, closed = star(s, v, ring, tris)
         if k < 3:
             continue
@@ -636,11 +650,14 @@ def decimate(s, bound, protect, use_heap):
                 w = nbr[q]
                 if protect[w] or s.vhe[w] < 0:
                     continue
-                hremove(key, tie, heap, pos, hc, 0, w)
-                c = _removal_cost(s, w, ring, tris, cost, choice)
-                if c <= bound:
-                    key[w] = -c
-                    hpush(key, tie, heap, pos, hc, 0, w)
+                if pos[w] >= 0:
+                    dirty[w] = 1
+                else:
+                    # not queued (it was too costly): its new star may allow it
+                    c = _removal_cost(s, w, ring, tris, cost, choice, bound)
+                    if c <= bound:
+                        key[w] = -c
+                        hpush(key, tie, heap, pos, hc, 0, w)
     return removed
 
 

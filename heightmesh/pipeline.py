@@ -141,23 +141,28 @@ def mesh(
     opts.validate()
     t_start = time.perf_counter()
     warnings: list[str] = list(field.warnings)
+    # -- re-centre: every decision is made on z - offset, offset an integer
+    # near the middle of the range, so adding a constant (a power of two, or
+    # any integer the floats hold exactly) changes no triangle and no error
+    offset = _offset(field)
+    centred = _shifted(field, -offset)
     original = None
-    work = field
     if opts.denoise:
         original = field
-        work = wavelets.denoise(field, wavelet=opts.wavelet)
+        centred = wavelets.denoise(centred, wavelet=opts.wavelet)
+    work = _shifted(centred, offset)  # the heights the mesh carries
 
     # -- analyse --------------------------------------------------------------
     t0 = time.perf_counter()
-    ana = wavelets.analyse(work, levels=opts.levels, wavelet=opts.wavelet)
+    ana = wavelets.analyse(centred, levels=opts.levels, wavelet=opts.wavelet)
     M = int(ana.levels)
-    defaults = wavelets.suggest(work)
+    defaults = wavelets.suggest(centred)
     delta_d = opts.delta_d if opts.delta_d is not None else float(defaults["delta_d"])
     tau = opts.tau if opts.tau is not None else float(defaults["tau"])
     t_analyse = time.perf_counter() - t0
 
     # -- samples that count: valid, and inside the region if one is given ----
-    z = work.z
+    z = centred.z
     zs = z.copy()
     if region is not None:
         region = np.asarray(region, dtype=bool)
@@ -169,16 +174,16 @@ def mesh(
 
     # -- initial mesh ---------------------------------------------------------
     t0 = time.perf_counter()
-    tmesh, _tinfo = templates.template_mesh(work, ana, tau=tau)
-    sx, sy = _pixel_size(work)
-    ref = Refiner(np.where(work.valid, z, np.nan), zs, sx=sx, sy=sy)
+    tmesh, _tinfo = templates.template_mesh(centred, ana, tau=tau)
+    sx, sy = _pixel_size(field)
+    ref = Refiner(np.where(centred.valid, z, np.nan), zs, sx=sx, sy=sy)
     ref.load(tmesh)
     levels: list[dict] = []
     level_meshes: list[tuple[int, str, GridMesh]] = []
 
     def record(level, stage, t_level):
         gm = ref.export()
-        levels.append(_level_entry(level, stage, gm, work, time.perf_counter() - t_level))
+        levels.append(_level_entry(level, stage, gm, centred, time.perf_counter() - t_level))
         if keep_levels:
             level_meshes.append((level, stage, gm))
         return levels[-1]
@@ -227,15 +232,15 @@ def mesh(
     final = ref.export().canonical()
     t_mesh = time.perf_counter() - t0
 
-    emap = sample_errors(final, work)
+    emap = sample_errors(final, centred)
     summary = emap.summary()
     if region is not None:
-        summary["inside"] = _part_stats(final, work, region)
-        summary["outside"] = _part_stats(final, work, ~region)
+        summary["inside"] = _part_stats(final, centred, region)
+        summary["outside"] = _part_stats(final, centred, ~region)
     if original is not None:
         # the mesh carries de-noised heights; measure it against the input too
         both = emap.covered & original.valid
-        d = np.abs(emap.interp[both] - original.z[both])
+        d = np.abs(emap.interp[both] + offset - original.z[both])
         summary["original_max_error"] = float(d.max()) if d.size else 0.0
         summary["original_rms_error"] = float(np.sqrt(np.mean(d * d))) if d.size else 0.0
     seconds = {"analyse": t_analyse, "mesh": t_mesh, "total": time.perf_counter() - t_start}
@@ -249,6 +254,20 @@ def mesh(
         errors=emap, summary=summary, seconds=seconds, warnings=warnings, capped=capped,
         analysis=ana, region=region, original=original if original is not None else None,
     )
+
+
+def _shifted(field: HeightField, dz: float) -> HeightField:
+    from dataclasses import replace
+
+    return replace(field, z=field.z + dz, warnings=list(field.warnings), meta=dict(field.meta))
+
+
+def _offset(field: HeightField) -> float:
+    v = field.z[field.valid]
+    if not v.size:
+        return 0.0
+    mid = 0.5 * (float(v.min()) + float(v.max()))
+    return float(np.floor(mid)) if np.isfinite(mid) and abs(mid) < 2.0 ** 52 else 0.0
 
 
 def _part_stats(gm: GridMesh, field: HeightField, part: np.ndarray) -> dict:

@@ -32,11 +32,7 @@ class Refiner:
         self.sx = float(sx)
         self.sy = float(sy)
         self.use_heap = False
-        finite = z[np.isfinite(z)]
-        # the kernels evaluate a triangle's plane one way, the final evaluator
-        # another: keep a few ulps of the heights in hand so the reported
-        # maximum never exceeds the bound by a rounding step
-        self.margin = float(np.spacing(np.abs(finite).max()) * 64) if finite.size else 0.0
+
 
     # -- loading and export -------------------------------------------------
     def load(self, mesh: GridMesh) -> None:
@@ -90,13 +86,8 @@ class Refiner:
                                     self.sx, self.sy, self.use_heap, protect))
 
     # -- completion and clean-up under the bound ----------------------------
-    def inner(self, bound: float) -> float:
-        """The bound the kernels enforce: a few ulps inside the user's."""
-        return max(0.0, float(bound) - self.margin)
-
     def complete(self, bound: float, max_triangles: int | None = None) -> bool:
         """Insert worst samples until the bound holds; False if the cap stopped it."""
-        bound = self.inner(bound)
         s = self.state
         if not self.use_heap:
             # (re)build the queue over all live triangles
@@ -115,7 +106,6 @@ class Refiner:
 
     def clean_up(self, bound: float, alpha: float, rounds: int = 2) -> None:
         """Take out what the bound does not need; never breaks the bound."""
-        bound = self.inner(bound)
         protect = np.zeros(len(self.state.vr), np.uint8)
         for _ in range(rounds):
             removed = ops.decimate(self.state, float(bound), protect, self.use_heap)

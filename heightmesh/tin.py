@@ -25,6 +25,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from .evaluate import _interp, _setup, _sort3, _span
+
 State = namedtuple(
     "State",
     "z zs ncols vr vc vhe vdeg vid tri adj talive terr tworst heap hpos free cnt",
@@ -97,60 +99,57 @@ def orient(ra, ca, rb, cb, rp, cp):
 
 @njit(cache=True)
 def scan_triangle(z, zs, ncols, r0, c0, r1, c1, r2, c2):
+    return scan_triangle_limit(z, zs, ncols, r0, c0, r1, c1, r2, c2, np.inf)
+
+
+@njit(cache=True)
+def scan_triangle_limit(z, zs, ncols, r0, c0, r1, c1, r2, c2, limit):
     """Exact max vertical error over the samples a triangle covers (edges included).
 
-    Returns (max_error, flat index of the worst sample or -1). Invalid (NaN)
-    samples of ``zs`` are skipped; ``z`` gives the vertex heights. Spans per row
-    come from exact integer floor/ceil.
+    Returns (max_error, flat index of the worst sample or -1). ``z`` gives the
+    vertex heights, ``zs`` the measured samples (NaN ones are skipped). The
+    arithmetic is the final evaluator's own (vertices in (row, col) order,
+    canonical values on edges), so the bound the kernels enforce is exactly
+    the one the report measures, to the last bit. The scan stops as soon as
+    the error passes ``limit`` (callers that only need "within a bound?").
     """
-    z0 = z[r0 * ncols + c0]
-    z1 = z[r1 * ncols + c1]
-    z2 = z[r2 * ncols + c2]
-    det = (c1 - c0) * (r2 - r0) - (c2 - c0) * (r1 - r0)
-    if det == 0:
+    za = z[r0 * ncols + c0]
+    zb = z[r1 * ncols + c1]
+    zc = z[r2 * ncols + c2]
+    r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area == 0:
         return 0.0, -1
-    ga = ((z1 - z0) * (r2 - r0) - (z2 - z0) * (r1 - r0)) / det  # dz/dcol
-    gb = ((c1 - c0) * (z2 - z0) - (c2 - c0) * (z1 - z0)) / det  # dz/drow
     rmin = min(r0, min(r1, r2))
     rmax = max(r0, max(r1, r2))
+    cmin0 = min(c0, min(c1, c2))
+    cmax0 = max(c0, max(c1, c2))
     best = 0.0
     worst = -1
     for r in range(rmin, rmax + 1):
-        lo = 1 << 40
-        hi = -(1 << 40)
-        for k in range(3):
-            if k == 0:
-                pr, pc, qr, qc = r0, c0, r1, c1
-            elif k == 1:
-                pr, pc, qr, qc = r1, c1, r2, c2
-            else:
-                pr, pc, qr, qc = r2, c2, r0, c0
-            if pr == qr:
-                if pr == r:
-                    lo = min(lo, min(pc, qc))
-                    hi = max(hi, max(pc, qc))
-                continue
-            if r < min(pr, qr) or r > max(pr, qr):
-                continue
-            den = qr - pr
-            num = (r - pr) * (qc - pc)
-            if den < 0:
-                den = -den
-                num = -num
-            fl = pc + num // den
-            ce = pc - ((-num) // den)
-            lo = min(lo, ce)
-            hi = max(hi, fl)
+        a0 = sg * (r2 - r1)
+        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
+        a1 = sg * (r0 - r2)
+        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
+        a2 = sg * (r1 - r0)
+        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+        lo, hi = _span(a0, b0, cmin0, cmax0)
+        lo, hi = _span(a1, b1, lo, hi)
+        lo, hi = _span(a2, b2, lo, hi)
         base = r * ncols
-        dz_r = z0 + gb * (r - r0)
         for c in range(lo, hi + 1):
             v = zs[base + c]
             if v != v:
                 continue
-            e = abs(dz_r + ga * (c - c0) - v)
+            w0 = a0 * c + b0
+            w1 = a1 * c + b1
+            w2 = a2 * c + b2
+            e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r, c) - v)
             if e > best:
                 best = e
                 worst = base + c
+                if e > limit:
+                    return best, worst
     return best, worst
 
 
