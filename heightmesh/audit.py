@@ -343,9 +343,14 @@ def measure(field, mesh: LoadedMesh, *, crs=None, pixel_coords: bool = False,
         f = faces[:, [0, 2, 1]] if mirrored else faces
         gm = GridMesh(np.column_stack([ri, ci]).astype(np.int64),
                       np.ascontiguousarray(f, dtype=np.int64))
-        summary = evaluate(gm, field)
+        # measure on the same integer-re-centred heights `mesh` measures on, so
+        # eval of heightmesh's own output repeats its report to the last bit
+        from .pipeline import _offset, _shifted
+
+        centred = _shifted(field, -_offset(field))
+        summary = evaluate(gm, centred)
         summary["vertices_on_samples"] = True
-        err = sample_errors(gm, field).error if error_map else None
+        err = sample_errors(gm, centred).error if error_map else None
         plot = gm
     else:
         summary = evaluate_foreign(cr, h, faces, field, mirrored=mirrored)
