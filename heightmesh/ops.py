@@ -712,15 +712,19 @@ def split_point(s, e):
 
 
 @njit(cache=True)
-def split_pass(s, energy, dominant, scale, delta_d, region, use_heap, stack):
+def split_pass(s, energy, dominant, scale, delta_d, region, err_gate, use_heap, stack):
     """One round of the paper's edge split at one level.
 
     A triangle is active when sqrt(e) at the level-m square containing its
     centre of mass exceeds delta_d. It splits the common edge of its valid pair
     (a neighbour with the same dominant coefficient; the longest such edge),
     else its longest edge; the partner across the edge (a passive triangle)
-    splits with it, which keeps the mesh conforming. A triangle takes part in
-    at most one split per round. Returns the number of splits.
+    splits with it, which keeps the mesh conforming. An active triangle none
+    of whose edges has a sample inside splits at its worst sample instead.
+    With an error criterion (``err_gate`` >= 0) a triangle already within it
+    is not active: the criterion is met there, whatever the detail energy.
+    A triangle takes part in at most one split per round. Returns the number
+    of splits.
     """
     ny, nx = energy.shape
     nt = s.cnt[NT]
@@ -739,7 +743,7 @@ def split_pass(s, energy, dominant, scale, delta_d, region, use_heap, stack):
         j = min(ny - 1, max(0, int(np.floor(br / scale))))
         i = min(nx - 1, max(0, int(np.floor(bc / scale))))
         dom[t] = dominant[j, i]
-        if energy[j, i] > delta_d:
+        if energy[j, i] > delta_d and (err_gate < 0.0 or s.terr[t] > err_gate):
             rr = int(np.floor(br + 0.5))
             cc = int(np.floor(bc + 0.5))
             if region[rr * nc + cc]:
@@ -752,15 +756,17 @@ def split_pass(s, energy, dominant, scale, delta_d, region, use_heap, stack):
         best_e = -1
         best_len = -1.0
         best_valid = False
+        splittable = False
         for k in range(3):
             e = 3 * t + k
             f = s.adj[e]
-            if f >= 0 and used[f // 3]:
-                continue
             a = s.tri[e]
             b = s.tri[nxt(e)]
             ln = float((s.vr[a] - s.vr[b]) ** 2 + (s.vc[a] - s.vc[b]) ** 2)
             if _gcd(s.vr[b] - s.vr[a], s.vc[b] - s.vc[a]) < 2:
+                continue
+            splittable = True
+            if f >= 0 and used[f // 3]:
                 continue
             valid = f >= 0 and dom[t] != 0 and f // 3 < nt and dom[f // 3] == dom[t]
             if (valid and not best_valid) or (valid == best_valid and ln > best_len):
@@ -768,6 +774,11 @@ def split_pass(s, energy, dominant, scale, delta_d, region, use_heap, stack):
                 best_len = ln
                 best_valid = valid
         if best_e < 0:
+            if not splittable and s.tworst[t] >= 0 and s.terr[t] > 0.0:
+                # no edge has a sample inside (common on a grid): our choice is
+                # to split the triangle at its worst sample instead (1 -> 3)
+                used[t] = 1
+                chosen[t] = -2
             continue
         used[t] = 1
         f = s.adj[best_e]
@@ -779,10 +790,14 @@ def split_pass(s, energy, dominant, scale, delta_d, region, use_heap, stack):
     cap_v = s.vr.shape[0]
     for t in range(nt):
         e = chosen[t]
-        if e < 0:
+        if e == -1:
             continue
         if s.cnt[NT] + 4 >= cap_t or s.cnt[NV] + 1 >= cap_v:
             return -1 - nsplit
+        if e == -2:
+            if insert_sample(s, t, s.tworst[t], use_heap, False, stack) >= 0:
+                nsplit += 1
+            continue
         p = split_point(s, e)
         if p < 0:
             continue

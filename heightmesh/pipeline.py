@@ -192,6 +192,9 @@ def mesh(
 
     # -- refine level by level ------------------------------------------------
     bound = -1.0
+    # a triangle already within the error criterion needs no split
+    err_gate = (opts.target_error if opts.target_error is not None
+                else opts.max_error if opts.max_error is not None else -1.0)
     for m in range(M - 1, -1, -1):
         t_level = time.perf_counter()
         if m < M - 1:
@@ -200,7 +203,7 @@ def mesh(
             dominant = np.ascontiguousarray(ana.dominant(lvl, tau), dtype=np.int8)
             scale = float(2 ** lvl)
             for _ in range(opts.rounds):
-                n = ref.split_round(energy, dominant, scale, delta_d, region_flat)
+                n = ref.split_round(energy, dominant, scale, delta_d, region_flat, err_gate)
                 ref.swap(opts.alpha, rounds=1)
                 if n == 0:
                     break
@@ -216,7 +219,10 @@ def mesh(
     if opts.max_error is not None:
         t_level = time.perf_counter()
         bound = float(opts.max_error)
-        ok = ref.complete(bound, opts.max_triangles)
+        # insertions are legalised Delaunay: measured, xi-legalisation with
+        # alpha < 1 gives more triangles (crater 2 m: 37,944 at alpha 0 against
+        # 28,366 Delaunay); alpha acts in the levels and the final swaps
+        ok = ref.complete(bound, opts.max_triangles, alpha=1.0)
         if ok:
             ref.clean_up(bound, opts.alpha)
         else:

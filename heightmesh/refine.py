@@ -31,6 +31,8 @@ class Refiner:
         self.stack = np.zeros(1 << 16, np.int32)
         self.sx = float(sx)
         self.sy = float(sy)
+        self.state.geo[0] = self.sx
+        self.state.geo[1] = self.sy
         self.use_heap = False
 
 
@@ -64,14 +66,14 @@ class Refiner:
         self.state = tin.grow(self.state, more_v, more_t)
 
     # -- the paper's per-level stages --------------------------------------
-    def split_round(self, energy, dominant, scale, delta_d, region_flat) -> int:
+    def split_round(self, energy, dominant, scale, delta_d, region_flat, err_gate=-1.0) -> int:
         """One split pass; grows the arrays when a pass runs out of room."""
         total = 0
         while True:
             nt = self.triangles
             self._ensure(nt + 16, 4 * nt + 16)
             n = ops.split_pass(self.state, energy, dominant, float(scale), float(delta_d),
-                               region_flat, self.use_heap, self.stack)
+                               region_flat, float(err_gate), self.use_heap, self.stack)
             if n >= 0:
                 return total + n
             total += -1 - n  # ran out of room part way; the rest goes next call
@@ -86,9 +88,15 @@ class Refiner:
                                     self.sx, self.sy, self.use_heap, protect))
 
     # -- completion and clean-up under the bound ----------------------------
-    def complete(self, bound: float, max_triangles: int | None = None) -> bool:
-        """Insert worst samples until the bound holds; False if the cap stopped it."""
+    def complete(self, bound: float, max_triangles: int | None = None,
+                 alpha: float = 1.0) -> bool:
+        """Insert worst samples until the bound holds; False if the cap stopped it.
+
+        Each insertion is legalised by the swap rule of ``alpha``: Delaunay at
+        1, the paper's xi below.
+        """
         s = self.state
+        s.geo[2] = float(alpha)
         if not self.use_heap:
             # (re)build the queue over all live triangles
             nt = int(s.cnt[tin.NT])
@@ -113,6 +121,5 @@ class Refiner:
             if removed == 0 and flips == 0:
                 break
         ops.decimate(self.state, float(bound), protect, self.use_heap)
-        if alpha > 0.0:
-            self.swap(alpha, bound=float(bound), rounds=2)
-            ops.decimate(self.state, float(bound), protect, self.use_heap)
+        self.swap(alpha, bound=float(bound), rounds=2)
+        ops.decimate(self.state, float(bound), protect, self.use_heap)
