@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 HM     := $(VENV)/bin/heightmesh
 SHARED ?= ../shared
 
-.PHONY: all venv node test demo bench experiments samples clean
+.PHONY: all venv node test baseline demo bench experiments samples clean
 .DELETE_ON_ERROR:
 
 all: test
@@ -25,14 +25,22 @@ node_modules/.installed: package.json
 
 node: node_modules/.installed
 
+SAMPLES := $(wildcard data/samples/*.pgm data/samples/*.tif)
+BASELINE := data/samples/baseline.json
+
 test: venv node
 	$(PY) -m pytest -q
+	$(HM) regress $(SAMPLES) --baseline $(BASELINE) --max-error 1
+
+# after an intended change of the meshes: rewrite the committed baseline
+baseline: venv
+	$(HM) regress $(SAMPLES) --baseline $(BASELINE) --max-error 1 --update
 
 demo: venv
 	mkdir -p out
-	$(HM) mesh data/samples/diagonal_hill.pgm --max-error 0.5 \
-	  -o out/demo.glb -o out/demo.obj --report out/demo.json --report-png out/demo.png
-	@echo "wrote out/demo.glb out/demo.obj out/demo.json out/demo.png"
+	$(HM) mesh data/samples/island_utm.tif --max-error 1 \
+	  -o out/demo.glb -o out/demo.ply --report out/demo.json --report-png out/demo.png
+	@echo "wrote out/demo.glb out/demo.ply out/demo.json out/demo.png"
 
 samples: venv
 	$(PY) data/samples/make_samples.py

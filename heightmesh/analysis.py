@@ -95,7 +95,7 @@ THETA_WAVELET = "bior1.1"
 DEFAULT_DENOISE_WAVELET = "sym4"
 MODE = "periodization"
 #: δd and τ defaults, as fractions of the robust height range (see ``suggest``)
-DELTA_D_FRACTION = 0.005
+DELTA_D_FRACTION = 0.02
 TAU_FRACTION = 0.005
 
 
@@ -148,14 +148,20 @@ def default_tau(field: HeightField) -> float:
 
 
 def default_delta_d(field: HeightField) -> float:
-    """δd = 0.5 % of the robust height range (never below float noise)."""
+    """δd = 2 % of the robust height range (never below float noise).
+
+    Measured on Crater Lake with no error option: 0.5 % gives 153k triangles
+    (half the full grid), 2 % gives 54k with rms 2.7 m, 8 % 9k with rms 9.2 m;
+    2 % is the middle ground a first run should show. With ``--max-error``
+    the pipeline uses 16 × the bound instead (see pipeline.py).
+    """
     return max(DELTA_D_FRACTION * height_range(field), _floor_threshold(field))
 
 
 def suggest(field: HeightField) -> dict:
     """Defaults for ``heightmesh info``: {"levels", "delta_d", "tau"}.
 
-    levels: :func:`default_levels`; delta_d and tau: 0.5 % of the robust height
+    levels: :func:`default_levels`; delta_d 2 %, tau 0.5 % of the robust height
     range (99.5th − 0.5th percentile of the valid heights), both in height units
     on the same scale as √e. A range fraction scales with ``--z-scale`` and with
     the relief, and ignores a few spikes."""

@@ -11,9 +11,10 @@ covers it:
 * at a vertex: the vertex height itself;
 * on an edge: ``za + (zb - za) * (t_num / t_den)`` with ``a`` the edge's
   lexicographically smaller endpoint and ``t`` an exact integer ratio along it;
-* strictly inside: barycentric ``(w0 z0 + w1 z1 + w2 z2) / A`` in float64 with
-  integer weights, the vertices taken in (row, col) order so the value does not
-  depend on how a face is rotated or which face is rasterised first.
+* strictly inside: ``z0 + (w1 (z1 - z0) + w2 (z2 - z0)) / A`` in float64 with
+  integer barycentric weights (exact on a constant triangle), the vertices
+  taken in (row, col) order so the value does not depend on how a face is
+  rotated or which face is rasterised first.
 
 Errors are vertical, |interp - z|, in the raster's own grid (contract,
 "Coordinates"). Invalid samples hold NaN in ``field.z`` and are never counted
@@ -76,7 +77,8 @@ def _interp(z0, z1, z2, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r, c):
         return _edge_interp(z2, z0, r2, c2, r0, c0, r, c)
     if w2 == 0:
         return _edge_interp(z0, z1, r0, c0, r1, c1, r, c)
-    return (w0 * z0 + w1 * z1 + w2 * z2) / area
+    # relative to the first vertex: a constant or an exact plane stays exact
+    return z0 + (w1 * (z1 - z0) + w2 * (z2 - z0)) / area
 
 
 @njit(cache=True, inline="always")

@@ -62,7 +62,7 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap):
     """Swap every interior edge whose xi exceeds 1; returns the number of swaps.
 
     R_theta = min angle after / before, R_eps = error before / after (the
-    maximum error of the two triangles; 0/0 counts as 1). With ``bound`` > 0 a
+    maximum error of the two triangles; 0/0 counts as 1). With ``bound`` >= 0 a
     swap may not push the pair's error above max(bound, error before).
     """
     total = 0
@@ -100,7 +100,7 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap):
                 e1, w1 = scan_triangle(s.z, s.zs, s.ncols, vr[c], vc[c], vr[a], vc[a], vr[d], vc[d])
                 e2, w2 = scan_triangle(s.z, s.zs, s.ncols, vr[d], vc[d], vr[b], vc[b], vr[c], vc[c])
                 ea = max(e1, e2)
-                if bound > 0.0 and ea > bound and ea > eb:
+                if bound >= 0.0 and ea > bound and ea > eb:
                     continue
                 if th_b <= 0.0:
                     r_th = 10.0

@@ -21,6 +21,7 @@ from .mesh import GridMesh
 DEFAULT_ALPHA = 0.7
 DEFAULT_DELTA_LAMBDA = 2e-4
 DEFAULT_ROUNDS = 3
+DELTA_D_PER_BOUND = 16.0
 
 
 @dataclass
@@ -157,7 +158,15 @@ def mesh(
     ana = wavelets.analyse(centred, levels=opts.levels, wavelet=opts.wavelet)
     M = int(ana.levels)
     defaults = wavelets.suggest(centred)
-    delta_d = opts.delta_d if opts.delta_d is not None else float(defaults["delta_d"])
+    if opts.delta_d is not None:
+        delta_d = float(opts.delta_d)
+    elif opts.max_error is not None:
+        # detail below 16 x the bound is left to the completion, which places
+        # vertices more economically than edge splits: measured on crater 2 m,
+        # 28,244 triangles in 1.7 s against 28,387 in 4.0 s at the raster default
+        delta_d = DELTA_D_PER_BOUND * float(opts.max_error)
+    else:
+        delta_d = float(defaults["delta_d"])
     tau = opts.tau if opts.tau is not None else float(defaults["tau"])
     t_analyse = time.perf_counter() - t0
 
