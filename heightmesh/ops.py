@@ -58,12 +58,14 @@ def complete(s, bound, max_live, stack):
 
 
 @njit(cache=True)
-def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap):
+def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap, since):
     """Swap every interior edge whose xi exceeds 1; returns the number of swaps.
 
     R_theta = min angle after / before, R_eps = error before / after (the
     maximum error of the two triangles; 0/0 counts as 1). With ``bound`` >= 0 a
-    swap may not push the pair's error above max(bound, error before).
+    swap may not push the pair's error above max(bound, error before). Only
+    edges with a triangle made at epoch ``since`` or later are looked at: a
+    quad nothing touched since the last pass failed the test then and still does.
     """
     total = 0
     for _ in range(rounds):
@@ -79,9 +81,11 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap):
                 f = s.adj[e]
                 if f < 0 or f < e:
                     continue
+                u = f // 3
+                if s.tstamp[t] < since and s.tstamp[u] < since:
+                    continue
                 if not quad_convex(s, e):
                     continue
-                u = f // 3
                 a = s.tri[e]
                 b = s.tri[nxt(e)]
                 c = s.tri[prv(e)]
@@ -97,15 +101,30 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap):
                     min_angle(vr[d], vc[d], vr[b], vc[b], vr[c], vc[c], sx, sy),
                 )
                 eb = max(s.terr[t], s.terr[u])
-                e1, w1 = scan_triangle(s.z, s.zs, s.ncols, vr[c], vc[c], vr[a], vc[a], vr[d], vc[d])
-                e2, w2 = scan_triangle(s.z, s.zs, s.ncols, vr[d], vc[d], vr[b], vc[b], vr[c], vc[c])
-                ea = max(e1, e2)
-                if bound >= 0.0 and ea > bound and ea > eb:
-                    continue
-                if th_b <= 0.0:
-                    r_th = 10.0
+                r_th = 10.0 if th_b <= 0.0 else min(th_a / th_b, 10.0)
+                # the largest error after the swap that can still give xi > 1:
+                # scans stop as soon as they pass it
+                need = 1.0 + 1e-9 - alpha * r_th
+                if alpha < 1.0:
+                    q = need / (1.0 - alpha)  # R_eps must exceed q
+                    if q >= 10.0:
+                        continue
+                    limit = np.inf if q <= 0.0 else eb / q
                 else:
-                    r_th = th_a / th_b
+                    if need >= 0.0:
+                        continue
+                    limit = np.inf
+                if bound >= 0.0:
+                    limit = min(limit, max(bound, eb))
+                e1, w1 = scan_triangle_limit(s.z, s.zs, s.ncols, vr[c], vc[c], vr[a], vc[a],
+                                             vr[d], vc[d], limit)
+                if e1 > limit:
+                    continue
+                e2, w2 = scan_triangle_limit(s.z, s.zs, s.ncols, vr[d], vc[d], vr[b], vc[b],
+                                             vr[c], vc[c], limit)
+                if e2 > limit:
+                    continue
+                ea = max(e1, e2)
                 if ea == 0.0:
                     r_eps = 1.0 if eb == 0.0 else 10.0
                 else:
@@ -149,10 +168,14 @@ def flip_to_lower_error(s, rounds, use_heap):
                 vr = s.vr
                 vc = s.vc
                 eb = max(s.terr[t], s.terr[u])
-                e1, w1 = scan_triangle(s.z, s.zs, s.ncols, vr[c], vc[c], vr[a], vc[a], vr[d], vc[d])
-                e2, w2 = scan_triangle(s.z, s.zs, s.ncols, vr[d], vc[d], vr[b], vc[b], vr[c], vc[c])
-                ea = max(e1, e2)
-                if ea < eb * (1.0 - 1e-12):
+                limit = eb * (1.0 - 1e-12)
+                e1, w1 = scan_triangle_limit(s.z, s.zs, s.ncols, vr[c], vc[c], vr[a], vc[a],
+                                             vr[d], vc[d], limit)
+                if e1 >= limit:
+                    continue
+                e2, w2 = scan_triangle_limit(s.z, s.zs, s.ncols, vr[d], vc[d], vr[b], vc[b],
+                                             vr[c], vc[c], limit)
+                if max(e1, e2) < limit:
                     flip(s, e, use_heap)
                     nflip += 1
                     break

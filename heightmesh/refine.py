@@ -34,6 +34,7 @@ class Refiner:
         self.state.geo[0] = self.sx
         self.state.geo[1] = self.sy
         self.use_heap = False
+        self.swap_epoch = 0
 
 
     # -- loading and export -------------------------------------------------
@@ -78,9 +79,15 @@ class Refiner:
                 return total + n
             total += -1 - n  # ran out of room part way; the rest goes next call
 
-    def swap(self, alpha: float, bound: float = -1.0, rounds: int = 3) -> int:
-        return int(ops.swap_pass(self.state, float(alpha), self.sx, self.sy, float(bound),
-                                 rounds, self.use_heap))
+    def swap(self, alpha: float, bound: float = -1.0, rounds: int = 3, everywhere=False) -> int:
+        """Swap by xi where the mesh changed since the last swap (or everywhere)."""
+        s = self.state
+        since = 0 if everywhere else self.swap_epoch
+        s.cnt[tin.EPOCH] += 1
+        n = int(ops.swap_pass(s, float(alpha), self.sx, self.sy, float(bound), rounds,
+                              self.use_heap, since))
+        self.swap_epoch = int(s.cnt[tin.EPOCH])
+        return n
 
     def remove_flat_vertices(self, delta_lambda: float, bound: float = -1.0) -> int:
         protect = np.zeros(len(self.state.vr), np.uint8)
@@ -121,5 +128,5 @@ class Refiner:
             if removed == 0 and flips == 0:
                 break
         ops.decimate(self.state, float(bound), protect, self.use_heap)
-        self.swap(alpha, bound=float(bound), rounds=2)
+        self.swap(alpha, bound=float(bound), rounds=2, everywhere=True)
         ops.decimate(self.state, float(bound), protect, self.use_heap)

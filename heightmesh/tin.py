@@ -29,12 +29,13 @@ from .evaluate import _interp, _setup, _sort3, _span
 
 State = namedtuple(
     "State",
-    "z zs ncols geo vr vc vhe vdeg vid tri adj talive terr tworst heap hpos free cnt",
+    "z zs ncols geo vr vc vhe vdeg vid tri adj talive tstamp terr tworst heap hpos free cnt",
 )
 # cnt: 0 vertices used, 1 triangles used (high-water), 2 free-stack size,
-#      3 heap size, 4 live triangles, 5 live vertices
+#      3 heap size, 4 live triangles, 5 live vertices, 6 epoch (tstamp of new
+#      triangles: a swap pass looks only at what changed since the last one)
 
-NV, NT, NFREE, NHEAP, NLIVE, NVLIVE = 0, 1, 2, 3, 4, 5
+NV, NT, NFREE, NHEAP, NLIVE, NVLIVE, EPOCH = 0, 1, 2, 3, 4, 5, 6
 MAXPOLY = 24
 
 
@@ -55,6 +56,7 @@ def new_state(z: np.ndarray, cap_v: int, cap_t: int, zs: np.ndarray | None = Non
         tri=np.full(3 * cap_t, -1, np.int32),
         adj=np.full(3 * cap_t, -1, np.int32),
         talive=np.zeros(cap_t, np.uint8),
+        tstamp=np.zeros(cap_t, np.int32),
         terr=np.zeros(cap_t, np.float64),
         tworst=np.full(cap_t, -1, np.int64),
         heap=np.zeros(cap_t, np.int32),
@@ -82,7 +84,8 @@ def grow(s: State, need_v: int = 0, need_t: int = 0) -> State:
         vr=ext(s.vr, new_v, -1), vc=ext(s.vc, new_v, -1), vhe=ext(s.vhe, new_v, -1),
         vdeg=ext(s.vdeg, new_v, 0), vid=s.vid,
         tri=ext(s.tri, new_t, -1, 3), adj=ext(s.adj, new_t, -1, 3),
-        talive=ext(s.talive, new_t, 0), terr=ext(s.terr, new_t, 0.0),
+        talive=ext(s.talive, new_t, 0), tstamp=ext(s.tstamp, new_t, 0),
+        terr=ext(s.terr, new_t, 0.0),
         tworst=ext(s.tworst, new_t, -1), heap=ext(s.heap, new_t, 0),
         hpos=ext(s.hpos, new_t, -1), free=ext(s.free, new_t, 0), cnt=s.cnt,
     )
@@ -316,6 +319,7 @@ def make_tri(s, a, b, c):
     s.adj[3 * t + 1] = -1
     s.adj[3 * t + 2] = -1
     s.talive[t] = 1
+    s.tstamp[t] = s.cnt[EPOCH]
     s.cnt[NLIVE] += 1
     s.vhe[a] = 3 * t
     s.vhe[b] = 3 * t + 1
