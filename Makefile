@@ -55,5 +55,8 @@ bench: $(VENV)/.bench
 experiments: venv
 	$(PY) docs/experiments.py --shared $(SHARED)
 
+# numba caches compiled kernels per module; a kernel that inlines another
+# module's function is not recompiled when only that other module changes
 clean:
 	rm -rf out bench/out .pytest_cache
+	find heightmesh -name '*.nbi' -delete -o -name '*.nbc' -delete

@@ -141,10 +141,11 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap, since):
 
 
 @njit(cache=True)
-def flip_to_lower_error(s, rounds, use_heap):
+def flip_to_lower_error(s, rounds, use_heap, since):
     """Data-dependent swaps (alpha = 0) that strictly lower the pair's max error.
 
     Lowering the pair's maximum can never break a bound the pair already held.
+    Only quads with a triangle made at epoch ``since`` or later are tried.
     """
     total = 0
     for _ in range(rounds):
@@ -158,9 +159,11 @@ def flip_to_lower_error(s, rounds, use_heap):
                 f = s.adj[e]
                 if f < 0 or f < e:
                     continue
+                u = f // 3
+                if s.tstamp[t] < since and s.tstamp[u] < since:
+                    continue
                 if not quad_convex(s, e):
                     continue
-                u = f // 3
                 a = s.tri[e]
                 b = s.tri[nxt(e)]
                 c = s.tri[prv(e)]
@@ -610,6 +613,18 @@ def _removal_cost(s, v, ring, tris, cost, choice, limit):
         return INF
     vr = s.vr
     vc = s.vc
+    # cheap test first: whatever triangle covers v after the removal, its
+    # height there lies between the ring's lowest and highest vertex
+    zv = s.zs[vr[v] * s.ncols + vc[v]]
+    if zv == zv:
+        zlo = INF
+        zhi = -INF
+        for q in range(k):
+            zq = s.z[vr[ring[q]] * s.ncols + vc[ring[q]]]
+            zlo = min(zlo, zq)
+            zhi = max(zhi, zq)
+        if zv - zhi > limit or zlo - zv > limit:
+            return INF
     if not closed:
         a = ring[k - 1]
         b = ring[0]
@@ -626,9 +641,13 @@ def _removal_cost(s, v, ring, tris, cost, choice, limit):
 
 
 @njit(cache=True)
-def decimate(s, bound, protect, use_heap):
+def decimate(s, bound, protect, use_heap, since):
     """Greedy bound-keeping vertex removal: the vertex whose hole can be filled
-    with the smallest maximum error goes first; its neighbours are re-costed."""
+    with the smallest maximum error goes first; its neighbours are re-costed.
+
+    Only vertices of triangles made at epoch ``since`` or later are candidates
+    at the start (0: all): elsewhere nothing changed since the last pass.
+    """
     nv = s.cnt[NV]
     ring = np.empty(MAXPOLY, np.int64)
     tris = np.empty(MAXPOLY, np.int64)
@@ -641,8 +660,14 @@ def decimate(s, bound, protect, use_heap):
     heap = np.zeros(nv, np.int32)
     pos = np.full(nv, -1, np.int32)
     hc = np.zeros(1, np.int64)
+    touched = np.zeros(nv, np.uint8)
+    for t in range(s.cnt[NT]):
+        if s.talive[t] and s.tstamp[t] >= since:
+            touched[s.tri[3 * t]] = 1
+            touched[s.tri[3 * t + 1]] = 1
+            touched[s.tri[3 * t + 2]] = 1
     for v in range(nv):
-        if s.vhe[v] < 0 or protect[v]:
+        if s.vhe[v] < 0 or protect[v] or touched[v] == 0:
             continue
         c = _removal_cost(s, v, ring, tris, cost, choice, bound)
         if c <= bound:

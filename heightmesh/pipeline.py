@@ -22,6 +22,7 @@ DEFAULT_ALPHA = 0.7
 DEFAULT_DELTA_LAMBDA = 2e-4
 DEFAULT_ROUNDS = 3
 DELTA_D_PER_BOUND = 16.0
+TARGET_DELTA_D_FRACTION = 0.005
 
 
 @dataclass
@@ -165,6 +166,10 @@ def mesh(
         # vertices more economically than edge splits: measured on crater 2 m,
         # 28,244 triangles in 1.7 s against 28,387 in 4.0 s at the raster default
         delta_d = DELTA_D_PER_BOUND * float(opts.max_error)
+    elif opts.target_error is not None:
+        # the criterion already keeps triangles within it from splitting, so
+        # a low threshold only refines where the error is still too large
+        delta_d = TARGET_DELTA_D_FRACTION * wavelets.height_range(centred)
     else:
         delta_d = float(defaults["delta_d"])
     tau = opts.tau if opts.tau is not None else float(defaults["tau"])

@@ -122,11 +122,20 @@ class Refiner:
     def clean_up(self, bound: float, alpha: float, rounds: int = 2) -> None:
         """Take out what the bound does not need; never breaks the bound."""
         protect = np.zeros(len(self.state.vr), np.uint8)
-        for _ in range(rounds):
-            removed = ops.decimate(self.state, float(bound), protect, self.use_heap)
-            flips = ops.flip_to_lower_error(self.state, 3, self.use_heap)
-            if removed == 0 and flips == 0:
+        s = self.state
+        since = 0
+        for _ in range(rounds + 1):
+            s.cnt[tin.EPOCH] += 1
+            changed = int(s.cnt[tin.EPOCH])  # what this decimation makes
+            ops.decimate(s, float(bound), protect, self.use_heap, since)
+            s.cnt[tin.EPOCH] += 1
+            since = int(s.cnt[tin.EPOCH])  # what the flips make is looked at next
+            # flips only where the last pass changed the mesh (elsewhere they
+            # were tried already, or this is the first pass: try everywhere)
+            if ops.flip_to_lower_error(s, 2, self.use_heap, changed if _ else 0) == 0:
                 break
-        ops.decimate(self.state, float(bound), protect, self.use_heap)
-        self.swap(alpha, bound=float(bound), rounds=2, everywhere=True)
-        ops.decimate(self.state, float(bound), protect, self.use_heap)
+        ops.decimate(s, float(bound), protect, self.use_heap, since)
+        s.cnt[tin.EPOCH] += 1
+        since = int(s.cnt[tin.EPOCH])
+        self.swap(alpha, bound=float(bound), rounds=1, everywhere=True)
+        ops.decimate(s, float(bound), protect, self.use_heap, since)
