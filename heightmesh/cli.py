@@ -344,8 +344,6 @@ def mesh_cmd(ctx, inputs, outputs, out_dir, formats, emit_levels, normals, ascii
         opts.validate()
     except ValueError as err:
         raise click.UsageError(str(err))
-    if mesh_kw.get("max_error") is None and mesh_kw.get("max_triangles") is not None:
-        pass
     code = run_jobs(
         jobs, opts, quiet=quiet, debug=debug, normals=normals, ascii_ply=ascii_ply,
         run_check=run_check, read_kw=dict(band=band, encoding=encoding, z_scale=z_scale,

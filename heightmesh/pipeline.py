@@ -76,23 +76,25 @@ class MeshResult:
 
 
 def _pixel_size(field: HeightField) -> tuple[float, float]:
-    t = field.transform
-    if t is None:
-        return float(field.cell_size), float(field.cell_size)
-    sx = math.hypot(t.a, t.d)
-    sy = math.hypot(t.b, t.e)
-    if field.crs:
-        try:
-            from pyproj import CRS
+    """Sample spacing (along columns, along rows) in output units at the raster's centre.
 
-            if CRS.from_user_input(field.crs).is_geographic:
-                # degrees: about 111 km per degree of latitude
-                lat = t.f + t.e * field.shape[0] / 2
-                sy *= 111_320.0
-                sx *= 111_320.0 * max(0.05, math.cos(math.radians(lat)))
-        except Exception:  # pragma: no cover - unparsable CRS is caught by coords
-            pass
-    return sx, sy
+    Angles (the swap's R_theta) and normals (vertex removal) are measured in
+    the output frame, so a geographic raster is measured in metres; the spacing
+    comes from the same frame the writers use.
+    """
+    if field.transform is None:
+        return float(field.cell_size), float(field.cell_size)
+    from .coords import output_frame
+
+    try:
+        frame = output_frame(field)
+    except ValueError:
+        t = field.transform
+        return math.hypot(t.a, t.d), math.hypot(t.b, t.e)
+    rows, cols = field.shape
+    r, c = max(0, rows // 2 - 1), max(0, cols // 2 - 1)
+    x, y = frame.xy(np.array([r, r, r + 1]), np.array([c, c + 1, c]))
+    return float(math.hypot(x[1] - x[0], y[1] - y[0])), float(math.hypot(x[2] - x[0], y[2] - y[0]))
 
 
 def _level_entry(level: int, stage: str, gm: GridMesh, field, seconds: float) -> dict:

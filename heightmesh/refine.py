@@ -106,7 +106,6 @@ class Refiner:
         s.geo[2] = float(alpha)
         if not self.use_heap:
             # (re)build the queue over all live triangles
-            nt = int(s.cnt[tin.NT])
             s.hpos[:] = -1
             s.cnt[tin.NHEAP] = 0
             tin.compute_all_errors(s, True)
