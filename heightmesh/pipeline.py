@@ -235,10 +235,9 @@ def mesh(
     if opts.max_error is not None:
         t_level = time.perf_counter()
         bound = float(opts.max_error)
-        # insertions are legalised Delaunay: measured, xi-legalisation with
-        # alpha < 1 gives more triangles (crater 2 m: 37,944 at alpha 0 against
-        # 28,366 Delaunay); alpha acts in the levels and the final swaps
-        ok = ref.complete(bound, opts.max_triangles, alpha=1.0)
+        # insertions are legalised Delaunay (xi-legalisation was measured and
+        # gave more triangles); alpha acts in the levels and the final swaps
+        ok = ref.complete(bound, opts.max_triangles)
         if ok:
             ref.clean_up(bound, opts.alpha)
         else:

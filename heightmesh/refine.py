@@ -31,8 +31,6 @@ class Refiner:
         self.stack = np.zeros(1 << 16, np.int32)
         self.sx = float(sx)
         self.sy = float(sy)
-        self.state.geo[0] = self.sx
-        self.state.geo[1] = self.sy
         self.use_heap = False
         self.swap_epoch = 0
 
@@ -95,15 +93,12 @@ class Refiner:
                                     self.sx, self.sy, self.use_heap, protect))
 
     # -- completion and clean-up under the bound ----------------------------
-    def complete(self, bound: float, max_triangles: int | None = None,
-                 alpha: float = 1.0) -> bool:
+    def complete(self, bound: float, max_triangles: int | None = None) -> bool:
         """Insert worst samples until the bound holds; False if the cap stopped it.
 
-        Each insertion is legalised by the swap rule of ``alpha``: Delaunay at
-        1, the paper's xi below.
+        Each insertion is legalised Delaunay.
         """
         s = self.state
-        s.geo[2] = float(alpha)
         if not self.use_heap:
             # (re)build the queue over all live triangles
             s.hpos[:] = -1
