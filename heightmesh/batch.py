@@ -188,7 +188,10 @@ def run_one(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, regi
                "mesh": result.seconds["mesh"], "write": t_write,
                "total": time.perf_counter() - t0}
     job.seconds = seconds
-    rep = build_report(job, result, frame, read_kw, params, seconds)
+    # the values the run used: defaults that depend on the raster filled in
+    used = parameters(result.options, {k: v for k, v in params.items()
+                                       if k not in asdict(result.options)})
+    rep = build_report(job, result, frame, read_kw, used, seconds)
     if job.report_png:
         from .picture import render_report_png
 
