@@ -194,12 +194,6 @@ def _parts(loaded) -> list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
 
 # =========================================================================== grid coordinates
 
-def _inverse_affine(coeffs):
-    a, b, c, d, e, f = coeffs
-    det = a * e - b * d
-    return (e / det, -b / det, -d / det, a / det, c, f)
-
-
 def grid_coordinates(xy, field, frame=None, *, pixel_coords: bool = False) -> np.ndarray:
     """(n, 2) float64 fractional (col, row) of output-frame (or pixel) positions ``xy``."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
@@ -209,23 +203,8 @@ def grid_coordinates(xy, field, frame=None, *, pixel_coords: bool = False) -> np
         return np.column_stack([x, (rows - 1) - y])
     if frame is None:
         raise ValueError("grid_coordinates needs the output frame for world coordinates")
-    if frame.method == "grid":
-        d = frame.cell_size
-        return np.column_stack([x / d, (rows - 1) - y / d])
-    if frame.method == "projection":
-        from pyproj.enums import TransformDirection
-
-        tr = frame._transformer  # source → output; run it backwards
-        sx, sy = tr.transform(x, y, direction=TransformDirection.INVERSE)
-        x = np.asarray(sx, dtype=np.float64)
-        y = np.asarray(sy, dtype=np.float64)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-            raise ValueError("some vertices cannot be projected back to the raster's CRS")
-    ia, ib, id_, ie, c, f = _inverse_affine(frame._coeffs)
-    dx, dy = x - c, y - f
-    u = ia * dx + ib * dy
-    v = id_ * dx + ie * dy
-    return np.column_stack([u - 0.5, v - 0.5])
+    col, row = frame.grid(x, y)
+    return np.column_stack([col, row])
 
 
 def _sample_spacing(field, frame, pixel_coords) -> float:

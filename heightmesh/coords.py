@@ -170,6 +170,26 @@ class Frame:
         """(x, y) float64 arrays for sample indices ``rows``, ``cols`` (broadcast)."""
         return self._xy_float(rows, cols)
 
+    def grid(self, x, y):
+        """The inverse of :meth:`xy`: fractional (col, row) of output-frame positions."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if self.method == "grid":
+            d = self.cell_size
+            return x / d, (self.shape[0] - 1) - y / d
+        if self.method == "projection":
+            from pyproj.enums import TransformDirection
+
+            sx, sy = self._transformer.transform(x, y, direction=TransformDirection.INVERSE)
+            x = np.asarray(sx, dtype=np.float64)
+            y = np.asarray(sy, dtype=np.float64)
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+                raise ValueError("some vertices cannot be projected back to the raster's CRS")
+        a, b, c, d, e, f = self._coeffs
+        det = a * e - b * d
+        dx, dy = x - c, y - f
+        return (e * dx - b * dy) / det - 0.5, (a * dy - d * dx) / det - 0.5
+
     def _orientation_reversed(self) -> bool:
         if self.method == "grid":
             return self.cell_size < 0

@@ -297,3 +297,22 @@ def test_mesh_positions_reads_heights():
     np.testing.assert_array_equal(p[:, 2], f.z[m.vertices[:, 0], m.vertices[:, 1]])
     np.testing.assert_array_equal(p[:, 0], 10.0 * (m.vertices[:, 1] + 0.5))
     np.testing.assert_array_equal(p[:, 1], 100.0 - 10.0 * (m.vertices[:, 0] + 0.5))
+
+
+@pytest.mark.parametrize("kind", ["grid", "rotated", "south-up", "geographic"])
+def test_grid_inverts_xy(kind):
+    """Frame.grid maps output positions back to (col, row): what `eval` relies on."""
+    if kind == "grid":
+        fld = field(7, 9, cell_size=2.5)
+    elif kind == "rotated":
+        fld = field(7, 9, transform=Affine.translation(500000, 5000000) * Affine.rotation(30)
+                    * Affine.scale(10, -10), crs=wkt(32633))
+    elif kind == "south-up":
+        fld = field(7, 9, transform=Affine(10, 0, 500000, 0, 10, 5000000), crs=wkt(32633))
+    else:
+        fld = field(7, 9, transform=Affine(0.001, 0, 10.5, 0, -0.001, 45.5), crs=wkt(4326))
+    frame = output_frame(fld)
+    r, c = all_indices(7, 9)
+    x, y = frame.xy(r, c)
+    col, row = frame.grid(x, y)
+    assert np.allclose(col, c, atol=1e-6) and np.allclose(row, r, atol=1e-6)
