@@ -270,20 +270,6 @@ class Measurement:
     tolerances: dict[str, float] = dc_field(default_factory=dict)
 
 
-@dataclass
-class _PlotMesh:
-    vertices: np.ndarray  # (n, 2) float (row, col)
-    faces: np.ndarray
-
-    @property
-    def n_vertices(self) -> int:
-        return int(len(self.vertices))
-
-    @property
-    def n_triangles(self) -> int:
-        return int(len(self.faces))
-
-
 def measure(field, mesh: LoadedMesh, *, crs=None, pixel_coords: bool = False,
             error_map: bool = False) -> Measurement:
     """Measure ``mesh`` against ``field`` at every sample (see the module docstring)."""
@@ -339,7 +325,8 @@ def measure(field, mesh: LoadedMesh, *, crs=None, pixel_coords: bool = False,
             interp = interpolate_mesh_at_samples(cr, h, faces, field.shape)
             err = np.abs(interp - field.z)
             err[~(np.asarray(field.valid) & np.isfinite(interp))] = np.nan
-        plot = _PlotMesh(cr[:, ::-1].copy(), faces)
+        # the picture only draws it: GridMesh carries float (row, col) as well
+        plot = GridMesh(cr[:, ::-1].copy(), faces)
     return Measurement(summary=summary, exact=snapped is not None, plot_mesh=plot, error=err,
                        frame=frame, pixel_coords=pixel_coords,
                        tolerances={"position": pos_tol, "height": height_tol})

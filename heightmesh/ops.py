@@ -18,7 +18,8 @@ from numba import njit
 
 from .tin import (
     NLIVE, NT, NV, NVLIVE, add_vertex, flip, hpush, hremove, insert_sample, kill_tri,
-    link, make_tri, min_angle, nxt, orient, prv, quad_convex, scan_triangle, scan_triangle_limit,
+    link, make_tri, min_angle, nxt, orient, prv, quad_convex, quad_vertices, scan_triangle,
+    scan_triangle_limit,
     split_edge, update_error, incircle, MAXPOLY,
 )
 
@@ -86,10 +87,7 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap, since):
                     continue
                 if not quad_convex(s, e):
                     continue
-                a = s.tri[e]
-                b = s.tri[nxt(e)]
-                c = s.tri[prv(e)]
-                d = s.tri[prv(f)]
+                a, b, c, d = quad_vertices(s, e, f)
                 vr = s.vr
                 vc = s.vc
                 th_b = min(
@@ -164,10 +162,7 @@ def flip_to_lower_error(s, rounds, use_heap, since):
                     continue
                 if not quad_convex(s, e):
                     continue
-                a = s.tri[e]
-                b = s.tri[nxt(e)]
-                c = s.tri[prv(e)]
-                d = s.tri[prv(f)]
+                a, b, c, d = quad_vertices(s, e, f)
                 vr = s.vr
                 vc = s.vc
                 eb = max(s.terr[t], s.terr[u])
@@ -492,10 +487,7 @@ def _delaunay_hole(s, ring, k, dmap, use_heap):
             f = s.adj[e]
             if f < 0:
                 continue
-            a = s.tri[e]
-            b = s.tri[nxt(e)]
-            c = s.tri[prv(e)]
-            d = s.tri[prv(f)]
+            a, b, c, d = quad_vertices(s, e, f)
             if incircle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], vr[d], vc[d]) > 1e-9 and quad_convex(s, e):
                 flip(s, e, use_heap)
                 da[q] = c

@@ -375,15 +375,19 @@ def prv(e):
 
 
 @njit(cache=True)
+def quad_vertices(s, e, f):
+    """(a, b, c, d) of the quad across half-edge e = a->b (twin f): c opposite
+    e in its triangle, d opposite f in the other."""
+    return s.tri[e], s.tri[nxt(e)], s.tri[prv(e)], s.tri[prv(f)]
+
+
+@njit(cache=True)
 def quad_convex(s, e):
     """True when the two triangles across half-edge e form a strictly convex quad."""
     f = s.adj[e]
     if f < 0:
         return False
-    a = s.tri[e]
-    b = s.tri[nxt(e)]
-    c = s.tri[prv(e)]
-    d = s.tri[prv(f)]
+    a, b, c, d = quad_vertices(s, e, f)
     vr = s.vr
     vc = s.vc
     # new triangles (c, a, d) and (d, b, c) must both be CCW
@@ -400,10 +404,7 @@ def flip(s, e, use_heap):
     f = s.adj[e]
     t = e // 3
     u = f // 3
-    a = s.tri[e]
-    b = s.tri[nxt(e)]
-    c = s.tri[prv(e)]
-    d = s.tri[prv(f)]
+    a, b, c, d = quad_vertices(s, e, f)
     e_bc = s.adj[nxt(e)]
     e_ca = s.adj[prv(e)]
     e_ad = s.adj[nxt(f)]
@@ -442,10 +443,7 @@ def legalize(s, e0, use_heap, stack):
         f = s.adj[e]
         if f < 0 or s.talive[e // 3] == 0:
             continue
-        a = s.tri[e]
-        b = s.tri[nxt(e)]
-        c = s.tri[prv(e)]
-        d = s.tri[prv(f)]
+        a, b, c, d = quad_vertices(s, e, f)
         vr = s.vr
         vc = s.vc
         if incircle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], vr[d], vc[d]) <= 0.0:
