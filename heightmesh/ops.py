@@ -336,6 +336,27 @@ def _emit(choice, i, j, out, n):
 
 
 @njit(cache=True)
+def removable_star(s, v, ring, k, closed):
+    """Whether v's star (ring from :func:`star`) may be emptied without
+    changing the domain: a boundary vertex only where the boundary runs
+    straight through it, strictly between its two boundary neighbours; a
+    closed ring that visits a vertex twice (an invalid state) never."""
+    vr = s.vr
+    vc = s.vc
+    if not closed:
+        a = ring[k - 1]
+        b = ring[0]
+        if orient(vr[a], vc[a], vr[v], vc[v], vr[b], vc[b]) != 0:
+            return False
+        return (vc[a] - vc[v]) * (vc[b] - vc[v]) + (vr[a] - vr[v]) * (vr[b] - vr[v]) < 0
+    for i in range(k):
+        for j in range(i + 1, k):
+            if ring[i] == ring[j]:
+                return False
+    return True
+
+
+@njit(cache=True)
 def remove_vertex(s, v, bound, mode, sx, sy, use_heap, ring, tris, cost, choice, out, dmap):
     """Remove v and re-triangulate its hole; returns True when done.
 
@@ -349,20 +370,8 @@ def remove_vertex(s, v, bound, mode, sx, sy, use_heap, ring, tris, cost, choice,
     vr = s.vr
     vc = s.vc
     ntri_old = k if closed else k - 1
-    if not closed:
-        a = ring[k - 1]
-        b = ring[0]
-        if orient(vr[a], vc[a], vr[v], vc[v], vr[b], vc[b]) != 0:
-            return False
-        # v must lie strictly between its two boundary neighbours
-        if (vc[a] - vc[v]) * (vc[b] - vc[v]) + (vr[a] - vr[v]) * (vr[b] - vr[v]) >= 0:
-            return False
-    else:
-        # a closed ring may visit a vertex twice only in invalid states
-        for i in range(k):
-            for j in range(i + 1, k):
-                if ring[i] == ring[j]:
-                    return False
+    if not removable_star(s, v, ring, k, closed):
+        return False
     best = triangulate_hole(s, ring, k, mode, sx, sy, cost, choice,
                             bound if (mode == 0 and bound >= 0.0) else np.inf)
     if best == INF:
@@ -617,18 +626,8 @@ def _removal_cost(s, v, ring, tris, cost, choice, limit):
             zhi = max(zhi, zq)
         if zv - zhi > limit or zlo - zv > limit:
             return INF
-    if not closed:
-        a = ring[k - 1]
-        b = ring[0]
-        if orient(vr[a], vc[a], vr[v], vc[v], vr[b], vc[b]) != 0:
-            return INF
-        if (vc[a] - vc[v]) * (vc[b] - vc[v]) + (vr[a] - vr[v]) * (vr[b] - vr[v]) >= 0:
-            return INF
-    else:
-        for i in range(k):
-            for j in range(i + 1, k):
-                if ring[i] == ring[j]:
-                    return INF
+    if not removable_star(s, v, ring, k, closed):
+        return INF
     return triangulate_hole(s, ring, k, 0, 1.0, 1.0, cost, choice, limit)
 
 
