@@ -198,7 +198,7 @@ def ccw_in_col_negrow(verts_rc, faces):
 
 def to_gridmesh(rows_f, cols_f, faces, z, heights=None):
     """GridMesh from float (row, col) positions; checks they are samples (and heights)."""
-    from heightmesh.mesh import GridMesh
+    from heightmesh.gridmesh import GridMesh
 
     r = np.rint(rows_f).astype(np.int64)
     c = np.rint(cols_f).astype(np.int64)
@@ -312,7 +312,7 @@ def breaks(err, bound, field=None, zmax_abs=None):
 
 
 def measure(gm, field, bound, do_xcheck):
-    from heightmesh.evaluate import evaluate
+    from heightmesh.evaluation import evaluate
 
     ev = evaluate(gm, field)
     share, amin = sliver_share(gm)
@@ -446,7 +446,7 @@ out = {}
 if which == "heightmesh":
     import heightmesh
     from heightmesh.pipeline import mesh, MeshOptions
-    import heightmesh.evaluate, heightmesh.ops, heightmesh.tin  # what a run imports anyway
+    import heightmesh.evaluation, heightmesh.ops, heightmesh.tin  # what a run imports anyway
     out["import_s"] = time.perf_counter() - t0
     f = heightmesh.read(path)
     for k in ("first_s", "second_s"):
@@ -638,7 +638,7 @@ def run_heightmesh(inp, bi, bound, args, do_x, tmpdir, budget):
 
 def sweep(inp, martini_cache):
     """hmm and Martini (measured max error, triangles) over many bounds, for the curves."""
-    from heightmesh.evaluate import evaluate
+    from heightmesh.evaluation import evaluate
     from pydelatin import Delatin
 
     field = inp["field"]

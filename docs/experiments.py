@@ -31,7 +31,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 
 import heightmesh  # noqa: E402
 from heightmesh.analysis import analyse  # noqa: E402
-from heightmesh.evaluate import sample_errors  # noqa: E402
+from heightmesh.evaluation import sample_errors  # noqa: E402
 from heightmesh.field import HeightField  # noqa: E402
 from heightmesh.picture import hillshade_rgba, mesh_edges  # noqa: E402
 from heightmesh.pipeline import MeshOptions, mesh  # noqa: E402
@@ -400,7 +400,7 @@ def section_levels(ctx) -> str:
             f"(Γ̂_{ref[-1]['level']}).")
     worst = ""
     if crater is not None:
-        from heightmesh.evaluate import triangle_max_errors
+        from heightmesh.evaluation import triangle_max_errors
         r = results["crater (LAKE)"]
         te, wr, wc = triangle_max_errors(r.mesh, crater)
         i = int(np.argmax(te))

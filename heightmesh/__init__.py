@@ -11,7 +11,7 @@ __version__ = "0.1.0"
 
 from .errors import CheckFailed, HeightmeshError, InputError, OutputError  # noqa: F401
 from .field import HeightField  # noqa: F401
-from .mesh import GridMesh  # noqa: F401
+from .gridmesh import GridMesh  # noqa: F401
 
 
 def __getattr__(name):
@@ -26,6 +26,6 @@ def __getattr__(name):
         from .pipeline import write
         return write
     if name == "evaluate":
-        from .evaluate import evaluate
+        from .evaluation import evaluate
         return evaluate
     raise AttributeError(f"module 'heightmesh' has no attribute {name!r}")

@@ -22,9 +22,9 @@ vertices and faces stay as written). For glTF the scene graph's node transforms 
 sample, and its height equals that sample's height (within 1e-6 of the largest |height|, at
 least 1e-6, plus float32 rounding), the mesh *is* a grid mesh: its faces are put CCW in
 (col, −row) (reversed back when the output frame is mirrored, as the writers reversed them)
-and measured with the exact evaluator :func:`heightmesh.evaluate.evaluate`, the same one
+and measured with the exact evaluator :func:`heightmesh.evaluation.evaluate`, the same one
 ``heightmesh mesh`` reports with. Otherwise the mesh, with its own heights, is interpolated
-at every sample (:func:`heightmesh.evaluate.evaluate_foreign`) and ``vertices_on_samples``
+at every sample (:func:`heightmesh.evaluation.evaluate_foreign`) and ``vertices_on_samples``
 is False.
 
 Regression (``heightmesh regress``)
@@ -274,8 +274,8 @@ def measure(field, mesh: LoadedMesh, *, crs=None, pixel_coords: bool = False,
             error_map: bool = False) -> Measurement:
     """Measure ``mesh`` against ``field`` at every sample (see the module docstring)."""
     from .coords import output_frame
-    from .evaluate import evaluate, evaluate_foreign, interpolate_mesh_at_samples, sample_errors
-    from .mesh import GridMesh
+    from .evaluation import evaluate, evaluate_foreign, interpolate_mesh_at_samples, sample_errors
+    from .gridmesh import GridMesh
 
     frame = None
     mirrored = False

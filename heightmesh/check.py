@@ -1,6 +1,6 @@
 """The full mesh checker (reliability notes, section 5: M1-M9).
 
-:func:`check_mesh` checks a :class:`~heightmesh.mesh.GridMesh` against its
+:func:`check_mesh` checks a :class:`~heightmesh.gridmesh.GridMesh` against its
 height field in the raster's own grid, with exact integer arithmetic for
 everything topological and geometric. The optional error bound is recomputed
 by brute force with plain numpy barycentrics, independently of

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import __version__
 from .field import HeightField
-from .mesh import GridMesh
+from .gridmesh import GridMesh
 
 # Defaults, chosen by measurement (docs/method.md says how).
 DEFAULT_ALPHA = 0.7
@@ -98,7 +98,7 @@ def _pixel_size(field: HeightField) -> tuple[float, float]:
 
 
 def _level_entry(level: int, stage: str, gm: GridMesh, field, seconds: float) -> dict:
-    from .evaluate import sample_errors
+    from .evaluation import sample_errors
 
     ev = sample_errors(gm, field).summary()
     return {
@@ -134,7 +134,7 @@ def mesh(
     """
     from . import analysis as wavelets
     from . import templates
-    from .evaluate import sample_errors
+    from .evaluation import sample_errors
     from .refine import Refiner
 
     opts = options or MeshOptions()
@@ -293,7 +293,7 @@ def _offset(field: HeightField) -> float:
 
 def _part_stats(gm: GridMesh, field: HeightField, part: np.ndarray) -> dict:
     """Max/RMS error over the samples in `part` and the triangles whose centre lies there."""
-    from .evaluate import sample_errors
+    from .evaluation import sample_errors
 
     zp = np.where(part, field.z, np.nan)
     sub = HeightField(z=zp, valid=np.isfinite(zp))
@@ -316,3 +316,21 @@ def world_positions(result: MeshResult, crs: str | None = None):
     pos = np.column_stack([x, y, heights]).astype(np.float64)
     faces = gm.faces[:, ::-1].copy() if frame.mirrored else gm.faces.copy()
     return pos, faces, frame
+
+
+def write(result: MeshResult, path, *, fmt: str | None = None, crs: str | None = None,
+          normals: bool = False, ascii_ply: bool = False) -> str:
+    """Write ``result``'s mesh to ``path`` (.glb, .ply or .obj) atomically, as the CLI does.
+
+    Positions follow the contract's coordinate rules (the same frame as
+    ``heightmesh mesh``); returns the format written.
+    """
+    from .writers import vertex_normals, write_mesh
+
+    pos, faces, frame = world_positions(result, crs=crs)
+    nrm = vertex_normals(pos, faces) if normals else None
+    extras = {"triangles": int(len(faces))}
+    if result.summary:
+        extras["max_error"] = result.summary["max_error"]
+    return write_mesh(path, pos, faces, fmt=fmt, normals=nrm, ascii_ply=ascii_ply,
+                      crs=frame.output_crs, generator=f"heightmesh {__version__}", extras=extras)

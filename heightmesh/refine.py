@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import ops, tin
-from .mesh import GridMesh
+from .gridmesh import GridMesh
 
 
 class Refiner:

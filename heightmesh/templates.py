@@ -78,7 +78,7 @@ import numpy as np
 
 from .analysis import Analysis, default_tau
 from .field import HeightField
-from .mesh import GridMesh
+from .gridmesh import GridMesh
 
 # local vertex slots
 TL, TR, BR, BL, T, R, B, L, C = range(9)

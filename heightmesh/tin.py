@@ -25,7 +25,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from .evaluate import _interp, _setup, _sort3, _span
+from .evaluation import _interp, _setup, _sort3, _span
 
 State = namedtuple(
     "State",

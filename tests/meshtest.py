@@ -9,7 +9,7 @@ import numpy as np
 
 from heightmesh.check import check_mesh
 from heightmesh.field import HeightField
-from heightmesh.mesh import GridMesh
+from heightmesh.gridmesh import GridMesh
 
 
 def assert_mesh_ok(mesh: GridMesh, field: HeightField, max_error=None) -> None:

@@ -13,9 +13,9 @@ from heightmesh.check import (
     check_mesh,
     topology_counts,
 )
-from heightmesh.evaluate import evaluate
+from heightmesh.evaluation import evaluate
 from heightmesh.field import HeightField
-from heightmesh.mesh import GridMesh
+from heightmesh.gridmesh import GridMesh
 from meshtest import assert_mesh_ok, full_grid_mesh
 
 

@@ -14,7 +14,7 @@ from rasterio.transform import from_origin
 
 from heightmesh.cli import main
 from heightmesh.field import HeightField
-from heightmesh.mesh import GridMesh
+from heightmesh.gridmesh import GridMesh
 from heightmesh.readers import read
 from meshtest import assert_mesh_ok
 
@@ -162,7 +162,7 @@ def test_no_error_option_reports_the_measured_error(pgm, tmp_path):
     v = np.asarray(ply.vertices)
     gm = GridMesh(np.stack([(39 - np.round(v[:, 1])).astype(int), np.round(v[:, 0]).astype(int)], 1),
                   np.asarray(ply.faces))
-    from heightmesh.evaluate import evaluate
+    from heightmesh.evaluation import evaluate
 
     assert evaluate(gm, field)["max_error"] == pytest.approx(report["max_error"], abs=1e-9)
     assert_mesh_ok(gm, field)

@@ -16,7 +16,7 @@ from heightmesh.coords import (
     utm_epsg,
 )
 from heightmesh.field import HeightField
-from heightmesh.mesh import GridMesh
+from heightmesh.gridmesh import GridMesh
 
 
 def wkt(code):

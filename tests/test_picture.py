@@ -12,7 +12,7 @@ from PIL import Image
 from heightmesh import picture
 from heightmesh.errors import OutputError
 from heightmesh.field import HeightField
-from heightmesh.mesh import GridMesh
+from heightmesh.gridmesh import GridMesh
 from heightmesh.picture import mesh_edges, render_report_png
 
 

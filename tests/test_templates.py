@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from heightmesh import analysis as A
 from heightmesh import templates as Tm
 from heightmesh.field import HeightField
-from heightmesh.mesh import GridMesh
+from heightmesh.gridmesh import GridMesh
 
 
 # -- our own checker ------------------------------------------------------------

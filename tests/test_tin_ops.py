@@ -7,7 +7,7 @@ from hypothesis import given, settings, strategies as st, HealthCheck
 
 from heightmesh import ops, tin
 from heightmesh.field import HeightField
-from heightmesh.mesh import GridMesh
+from heightmesh.gridmesh import GridMesh
 from heightmesh.refine import Refiner
 from meshtest import assert_mesh_ok, full_grid_mesh
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from heightmesh.check import brute_force_max_error
-from heightmesh.evaluate import (
+from heightmesh.evaluation import (
     ErrorMap,
     evaluate,
     evaluate_foreign,
@@ -19,7 +19,7 @@ from heightmesh.evaluate import (
     triangle_max_errors,
 )
 from heightmesh.field import HeightField
-from heightmesh.mesh import GridMesh
+from heightmesh.gridmesh import GridMesh
 from meshtest import full_grid_mesh
 
 SUMMARY_KEYS = {

@@ -1,6 +1,6 @@
 """The one exact evaluator: vertical error of a grid mesh at every grid sample.
 
-Every vertex of a :class:`~heightmesh.mesh.GridMesh` is an integer grid sample
+Every vertex of a :class:`~heightmesh.gridmesh.GridMesh` is an integer grid sample
 (row, col), so a triangle can be rasterised over the samples it covers with
 exact integer edge functions. Coverage is inclusive of edges and vertices.
 
