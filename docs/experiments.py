@@ -176,7 +176,7 @@ def save(fig: Figure, name: str) -> str:
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, format="png", dpi=110, facecolor="white", metadata={"Software": None})
     os.replace(tmp, path)
-    log(f"wrote {path.relative_to(REPO)}")
+    log(f"wrote {path}")
     return f"experiments/{name}"
 
 
@@ -603,6 +603,8 @@ Verdict: the expectation {verdict}.
 """
 
 
+DIAG_ALPHAS = (0.0, 0.7, 1.0)
+NO_SPLIT_DELTA_D = 1e12  # above any √e: the level loop splits nothing (swaps and removals still run)
 PAPER_T2 = [1912, 2005, 2167, 2152, 2218, 2321, 2369, 2383, 2492, 2511, 2651]
 ALPHAS = [round(0.1 * i, 1) for i in range(11)]
 
@@ -617,12 +619,48 @@ def section_alpha(ctx) -> str:
     if not sets:
         return "## 4. Mesh regularity factor α (Table 2)\n\n*Skipped: no terrain found.*\n"
     res = {}
+    entering = {}  # (name, α) -> (triangles, % slivers) of the level mesh the completion starts from
     for name, f, bound in sets:
         for a in ALPHAS:
-            r = run(f, f"{name} α={a}", max_error=bound, alpha=a)
+            probe = a in DIAG_ALPHAS
+            r = run(f, f"{name} α={a}", max_error=bound, alpha=a, keep_levels=probe)
             ang = plan_min_angles(r.mesh)
             res[(name, a)] = (r.mesh.n_triangles, float(np.mean(ang < 5.0)) * 100.0,
                               float(np.median(ang)), r.summary["max_error"], r.summary["rms_error"])
+            if probe:
+                last = [gm for _, stage, gm in r.level_meshes if stage == "refine"][-1]
+                entering[(name, a)] = (last.n_triangles,
+                                       float(np.mean(plan_min_angles(last) < 5.0)) * 100.0)
+    # the same runs with no level subdivision at all (δd above any detail): the completion and
+    # clean-up start from the template mesh, so only they and the swaps by α shape the mesh
+    no_levels = {}
+    for name, f, bound in sets:
+        for a in DIAG_ALPHAS:
+            r = run(f, f"{name} α={a} no level splits", max_error=bound, alpha=a, delta_d=NO_SPLIT_DELTA_D)
+            no_levels[(name, a)] = (r.mesh.n_triangles,
+                                    float(np.mean(plan_min_angles(r.mesh) < 5.0)) * 100.0)
+    diag_rows = []
+    for name, _, bound in sets:
+        for a in DIAG_ALPHAS:
+            n_in, s_in = entering[(name, a)]
+            n_nl, s_nl = no_levels[(name, a)]
+            diag_rows.append([name, f"{a:g}", n_in, f"{s_in:.1f}", res[(name, a)][0],
+                              f"{res[(name, a)][1]:.1f}", n_nl, f"{s_nl:.1f}",
+                              f"{100.0 * (res[(name, a)][0] / n_nl - 1):+.1f} %"])
+    diag_notes = []
+    for name, _, _ in sets:
+        pct = lambda x, y: 100.0 * (x / y - 1)  # noqa: E731
+        with_l = pct(res[(name, 0.0)][0], res[(name, 1.0)][0])
+        without = pct(no_levels[(name, 0.0)][0], no_levels[(name, 1.0)][0])
+        effect = [abs(pct(res[(name, a)][0], no_levels[(name, a)][0])) for a in DIAG_ALPHAS if a > 0]
+        diag_notes.append(
+            f"- **{name}**: the level mesh entering the completion has "
+            f"{entering[(name, 0.0)][1]:.1f} % slivers at α = 0 against {entering[(name, 1.0)][1]:.1f} % "
+            f"at α = 1. α = 0 ends {with_l:+.1f} % against α = 1 with the level loop, {without:+.1f} % "
+            f"without its splits. At α > 0 the level loop moves the final count by at most "
+            f"{max(effect):.1f} %: under `max_error` the completion and clean-up decide it.")
+    diag_hdr = ["set", "α", "level mesh entering the completion", "its % slivers", "final triangles",
+                "final % slivers", "final, no level splits", "its % slivers", "levels' effect on the count"]
     rows = []
     for i, a in enumerate(ALPHAS):
         row = [f"{a:g}", PAPER_T2[i]]
@@ -697,6 +735,24 @@ The paper found Γ̂₀ generally rising with α, by 39 % from α = 0 to 1 on IS
 - **Different terrain.** ISLAND is not available to us.
 
 ![alpha sweep]({png})
+
+### Where α = 0 loses
+
+The table follows three of the runs above through the pipeline: the last level mesh (what the
+completion starts from), the final mesh, and the same run with the level loop splitting nothing
+(`delta_d = {NO_SPLIT_DELTA_D:g}`, so the completion starts from the template mesh).
+
+{table(diag_hdr, diag_rows)}
+
+{chr(10).join(diag_notes)}
+- The completion inserts with Delaunay legalisation, which repairs slivers only where it inserts,
+  and the bound-keeping clean-up then finds fewer vertices it can remove. α = 1 also ends with a
+  swap pass toward regular triangles, after which the clean-up removes a few more vertices.
+- We did not change the swap rule to make α = 0 win. Three readings were measured on Crater Lake
+  at 2 m (one-off runs, not repeated by this script): ε as the *sum* of the two triangles'
+  maximum errors instead of their maximum, 29,858 triangles at α = 0; errors below the bound
+  counted as the bound, 30,115; a full Delaunay re-legalisation of the level mesh before the
+  completion, 28,460 (α = 1: 28,236). None reaches α = 1, and the last erases what α = 0 asks for.
 """
 
 
@@ -899,7 +955,13 @@ def main(argv=None) -> int:
     ap.add_argument("--shared", default=str(REPO.parent / "shared"),
                     help="folder with data/crater.pgm and data/fuji.png (default ../shared)")
     ap.add_argument("--sections", default="1,2,3,4,5,6,7", help="comma list of sections to run")
+    ap.add_argument("--out", default=None,
+                    help="write experiments.md and experiments/*.png here instead of docs/")
     args = ap.parse_args(argv)
+    global FIG_DIR, MD_PATH
+    if args.out:
+        FIG_DIR = Path(args.out) / "experiments"
+        MD_PATH = Path(args.out) / "experiments.md"
     want = {int(s) for s in args.sections.split(",") if s.strip()}
 
     data = Path(args.shared) / "data"
@@ -933,7 +995,7 @@ match them: each experiment changes only the option it studies.
     if want != {1, 2, 3, 4, 5, 6, 7}:
         parts.append(f"*Partial run: sections {sorted(want)} only.*\n")
     MD_PATH.write_text("\n".join(parts), encoding="utf-8")
-    log(f"wrote {MD_PATH.relative_to(REPO)} (total {time.perf_counter() - T0:.0f} s)")
+    log(f"wrote {MD_PATH} (total {time.perf_counter() - T0:.0f} s)")
     return 0
 
 
