@@ -749,7 +749,8 @@ completion starts from), the final mesh, and the same run with the level loop sp
   and the bound-keeping clean-up then finds fewer vertices it can remove. α = 1 also ends with a
   swap pass toward regular triangles, after which the clean-up removes a few more vertices.
 - We did not change the swap rule to make α = 0 win. Three readings were measured on Crater Lake
-  at 2 m (one-off runs, not repeated by this script): ε as the *sum* of the two triangles'
+  at 2 m (one-off runs, not repeated by this script, made while the clean-up still filled holes
+  with the smallest-error triangulation): ε as the *sum* of the two triangles'
   maximum errors instead of their maximum, 29,858 triangles at α = 0; errors below the bound
   counted as the bound, 30,115; a full Delaunay re-legalisation of the level mesh before the
   completion, 28,460 (α = 1: 28,236). None reaches α = 1, and the last erases what α = 0 asks for.

@@ -7,7 +7,8 @@
 - :func:`complete` — our error-driven completion: insert the worst sample of the
   worst triangle until the bound holds (the guarantee behind ``--max-error``);
 - :func:`decimate` — bound-keeping vertex removal, cheapest first, each hole
-  re-triangulated to the smallest maximum error (dynamic programming).
+  re-triangulated by dynamic programming: the most regular triangulation whose
+  triangles all keep the bound.
 
 Every operation keeps the mesh conforming; orientation tests are exact.
 """
@@ -262,11 +263,13 @@ def _tri_ok(vr, vc, ring, k, i, j, l):
 def triangulate_hole(s, ring, k, mode, sx, sy, cost, choice, limit=np.inf):
     """Best triangulation of the polygon ring[0..k-1] (CCW) by dynamic programming.
 
-    mode 0: minimise the maximum vertical error (bound-keeping removal);
+    mode 0: minimise the maximum vertical error (the cost of a removal);
     mode 1: maximise the minimum angle (the criterion constrained Delaunay
-    optimises; the result is then made locally Delaunay by flips).
-    Returns the optimal max cost (inf if no valid triangulation). In mode 0
-    a triangle above ``limit`` is never used (and its scan stops early).
+    optimises; the result is then made locally Delaunay by flips);
+    mode 2: maximise the minimum angle among triangles within ``limit``
+    (bound-keeping removal: the most regular hole that keeps the bound).
+    Returns the optimal max cost (inf if no valid triangulation). In modes 0
+    and 2 a triangle above ``limit`` is never used (and its scan stops early).
     """
     vr = s.vr
     vc = s.vc
@@ -295,6 +298,12 @@ def triangulate_hole(s, ring, k, mode, sx, sy, cost, choice, limit=np.inf):
                                                 vr[c], vc[c], limit)
                     if tc > limit:
                         continue
+                elif mode == 2:
+                    tc, w = scan_triangle_limit(s.z, s.zs, s.ncols, vr[a], vc[a], vr[b], vc[b],
+                                                vr[c], vc[c], limit)
+                    if tc > limit:
+                        continue
+                    tc = -min_angle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], sx, sy)
                 else:
                     tc = -min_angle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], sx, sy)
                 m = max(sub, tc)
@@ -373,7 +382,7 @@ def remove_vertex(s, v, bound, mode, sx, sy, use_heap, ring, tris, cost, choice,
     if not removable_star(s, v, ring, k, closed):
         return False
     best = triangulate_hole(s, ring, k, mode, sx, sy, cost, choice,
-                            bound if (mode == 0 and bound >= 0.0) else np.inf)
+                            bound if (mode != 1 and bound >= 0.0) else np.inf)
     if best == INF:
         return False
     if mode == 0 and bound >= 0.0 and best > bound:
@@ -632,9 +641,14 @@ def _removal_cost(s, v, ring, tris, cost, choice, limit):
 
 
 @njit(cache=True)
-def decimate(s, bound, protect, use_heap, since):
+def decimate(s, bound, protect, use_heap, since, sx=1.0, sy=1.0):
     """Greedy bound-keeping vertex removal: the vertex whose hole can be filled
     with the smallest maximum error goes first; its neighbours are re-costed.
+
+    The hole itself gets the most regular triangulation among those within the
+    bound (largest smallest angle), not the one of smallest error: measured at
+    alpha 0.7 on Crater Lake, Fuji and fBm at ten bounds, fewer slivers in every
+    case and fewer triangles in nine (docs/method.md).
 
     Only vertices of triangles made at epoch ``since`` or later are candidates
     at the start (0: all): elsewhere nothing changed since the last pass.
@@ -683,7 +697,7 @@ def decimate(s, bound, protect, use_heap, since):
             continue
         for q in range(k):
             nbr[q] = ring[q]
-        if remove_vertex(s, v, bound, 0, 1.0, 1.0, use_heap, ring, tris, cost, choice, out, dmap):
+        if remove_vertex(s, v, bound, 2, sx, sy, use_heap, ring, tris, cost, choice, out, dmap):
             removed += 1
             for q in range(k):
                 w = nbr[q]

@@ -121,15 +121,15 @@ class Refiner:
         for _ in range(rounds + 1):
             s.cnt[tin.EPOCH] += 1
             changed = int(s.cnt[tin.EPOCH])  # what this decimation makes
-            ops.decimate(s, float(bound), protect, self.use_heap, since)
+            ops.decimate(s, float(bound), protect, self.use_heap, since, self.sx, self.sy)
             s.cnt[tin.EPOCH] += 1
             since = int(s.cnt[tin.EPOCH])  # what the flips make is looked at next
             # flips only where the last pass changed the mesh (elsewhere they
             # were tried already, or this is the first pass: try everywhere)
             if ops.flip_to_lower_error(s, 2, self.use_heap, changed if _ else 0) == 0:
                 break
-        ops.decimate(s, float(bound), protect, self.use_heap, since)
+        ops.decimate(s, float(bound), protect, self.use_heap, since, self.sx, self.sy)
         s.cnt[tin.EPOCH] += 1
         since = int(s.cnt[tin.EPOCH])
         self.swap(alpha, bound=float(bound), rounds=1, everywhere=True)
-        ops.decimate(s, float(bound), protect, self.use_heap, since)
+        ops.decimate(s, float(bound), protect, self.use_heap, since, self.sx, self.sy)
