@@ -9,7 +9,7 @@ Public API (small on purpose):
 """
 __version__ = "0.1.0"
 
-from .errors import CheckFailed, HeightmeshError, InputError, OutputError  # noqa: F401
+from .errors import CheckFailed, HeightmeshError, InputError, OptionError, OutputError  # noqa: F401
 from .field import HeightField  # noqa: F401
 from .gridmesh import GridMesh  # noqa: F401
 

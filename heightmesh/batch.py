@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import CheckFailed, HeightmeshError, InputError, OutputError
+from .errors import CheckFailed, HeightmeshError, InputError, OptionError, OutputError
 
 
 @dataclass
@@ -57,6 +57,11 @@ def plan_jobs(ctx, inputs, outputs, out_dir, formats, report, report_png, emit_l
             raise click.BadParameter(str(err), param_hint="-o")
     if emit_levels is not None and "{level}" not in emit_levels:
         raise click.UsageError("--emit-levels needs a {level} placeholder")
+    if emit_levels is not None:
+        try:
+            format_for_path(emit_levels)
+        except ValueError as err:
+            raise click.BadParameter(str(err), param_hint="--emit-levels")
     _needs_stem(report, "--report", several)
     _needs_stem(report_png, "--report-png", several)
     _needs_stem(emit_levels, "--emit-levels", several)
@@ -77,8 +82,26 @@ def plan_jobs(ctx, inputs, outputs, out_dir, formats, report, report_png, emit_l
         else:
             outs = list(outputs)
         sub = (lambda v: v.replace("{stem}", stem) if v else v)
-        jobs.append(Job(inp, outs, sub(report), sub(report_png), sub(emit_levels)))
+        job = Job(inp, outs, sub(report), sub(report_png), sub(emit_levels))
+        _no_collisions(job)
+        jobs.append(job)
     return jobs
+
+
+def _no_collisions(job: Job) -> None:
+    """Two outputs of one run on the same file would overwrite each other silently."""
+    import os
+
+    seen: dict[str, str] = {}
+    named = [("-o", o) for o in job.outputs] + [("--report", job.report),
+                                                ("--report-png", job.report_png)]
+    for opt, path in named:
+        if not path or path == "-":
+            continue
+        key = os.path.normcase(os.path.abspath(path))
+        if key in seen:
+            raise click.UsageError(f"{seen[key]} and {opt} name the same file {path}")
+        seen[key] = opt
 
 
 def parameters(opts, kw) -> dict:
@@ -142,6 +165,22 @@ def _write_text(path, text):
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def _options_fit(label, field, opts, crs) -> None:
+    """Option values this raster cannot take are usage errors, found before the meshing."""
+    from .analysis import max_levels
+    from .coords import output_frame
+
+    if opts.levels is not None and opts.levels > max_levels(field.shape):
+        top = max_levels(field.shape)
+        raise OptionError(f"{label}: --levels {opts.levels} is too many for a "
+                          f"{field.shape[0]}x{field.shape[1]} raster (at most {top})")
+    if crs is not None:
+        try:
+            output_frame(field, crs=crs)
+        except ValueError as err:
+            raise OptionError(f"{label}: {err}") from err
+
+
 def run_one(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, region, params):
     from .pipeline import mesh, world_positions
     from .readers import read, read_region
@@ -149,6 +188,7 @@ def run_one(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, regi
 
     t0 = time.perf_counter()
     field = read(job.input, **read_kw)
+    _options_fit(job.input, field, opts, crs)
     mask = read_region(region, field) if region else None
     t_read = time.perf_counter() - t0
     result = mesh(field, opts, region=mask, keep_levels=bool(job.emit_levels or job.report_png))
@@ -174,10 +214,9 @@ def run_one(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, regi
         from .pipeline import MeshResult
 
         for level, stage, gm in result.level_meshes:
-            if stage == "template":
-                continue
-            tag = str(level) if stage == "refine" else "complete"
-            lp = job.emit_levels.replace("{level}", tag)
+            if stage != "refine":
+                continue  # the contract's Γ̂_m; the final mesh is the -o output
+            lp = job.emit_levels.replace("{level}", str(level))
             sub = MeshResult(field=result.field, mesh=gm, options=result.options, levels=[],
                              level_meshes=[], errors=None, summary={}, seconds={})
             lpos, lfaces, _ = world_positions(sub, crs=crs)
@@ -235,6 +274,12 @@ def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
         "z_scale": read_kw.get("z_scale"), "cell_size": read_kw.get("cell_size"),
         "crs": crs, "region": region, "normals": bool(normals), "ascii": bool(ascii_ply),
         "check": bool(run_check), "emit_levels": argv.get("emit_levels"),
+        # the output options as given (patterns unexpanded)
+        "output": list(argv["outputs"]) if argv.get("outputs") else None,
+        "out_dir": argv.get("out_dir"),
+        "format": list(argv["formats"]) if argv.get("formats") else None,
+        "report": argv.get("report"), "report_png": argv.get("report_png"),
+        "quiet": bool(quiet), "debug": bool(debug),
     })
     several = len(jobs) > 1
     show_bar = several and not quiet and sys.stderr.isatty()
@@ -284,13 +329,14 @@ def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
 
 
 def _table(jobs) -> str:
-    lines = [f"{'input':30s} {'triangles':>10s} {'max error':>10s} {'seconds':>8s}  status"]
+    w = max([5] + [len(str(j.input)) for j in jobs])  # whole names: cut ones can collide
+    lines = [f"{'input':{w}s} {'triangles':>10s} {'max error':>10s} {'seconds':>8s}  status"]
     for j in jobs:
         if j.error:
-            lines.append(f"{j.input[:30]:30s} {'-':>10s} {'-':>10s} {'-':>8s}  failed (exit {j.code})")
+            lines.append(f"{j.input:{w}s} {'-':>10s} {'-':>10s} {'-':>8s}  failed (exit {j.code})")
         else:
             r = j.result
-            lines.append(f"{j.input[:30]:30s} {r['triangles']:>10,d} {r['max_error']:>10.4g} "
+            lines.append(f"{j.input:{w}s} {r['triangles']:>10,d} {r['max_error']:>10.4g} "
                          f"{r['seconds']['total']:>8.2f}  ok")
     ok = sum(1 for j in jobs if not j.error)
     lines.append(f"{ok} of {len(jobs)} inputs meshed")

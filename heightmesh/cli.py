@@ -135,9 +135,14 @@ def _crs_opt(ctx, param, value):
         text = value.strip()
         if text.isdigit():
             text = f"EPSG:{text}"
-        return CRS.from_user_input(text).to_wkt()
+        crs = CRS.from_user_input(text)
     except Exception as err:
         raise click.BadParameter(f"not a CRS (EPSG code or WKT): {value!r} ({err})")
+    horizontal = crs.sub_crs_list[0] if crs.is_compound and crs.sub_crs_list else crs
+    if not horizontal.is_projected:
+        raise click.BadParameter(f"{value!r} is not a projected CRS; meshes are written in "
+                                 "metres (e.g. a UTM zone such as EPSG:32633)")
+    return crs.to_wkt()
 
 
 def _wavelet_opt(ctx, param, value):
@@ -181,10 +186,13 @@ def mesh_options(f):
                      help="The paper's criterion: stop at the first level that meets E "
                           "(no guarantee)."),
         click.option("--max-triangles", type=click.IntRange(min=2), default=None,
-                     help="A cap; if it stops refinement above --max-error, exit 1."),
+                     help="A cap on the written mesh: vertices are taken out, the least "
+                          "harmful first, until it fits; exit 1 if that leaves the error above "
+                          "--max-error."),
         click.option("--delta-d", type=float, default=None, callback=_nonneg,
                      help="δd: detail threshold in height units, compared with √e "
-                          "(default from the raster; see `heightmesh info`)."),
+                          "(default 16 × E with --max-error E, 0.5 % of the height range with "
+                          "--target-error, else 2 % of the robust height range, as `heightmesh info` shows)."),
         click.option("--delta-lambda", type=float, default=None, callback=_nonneg,
                      help="δλ: vertex-removal threshold on the two smaller eigenvalues of the "
                           "normal autocorrelation matrix [default 2e-4]."),
@@ -192,7 +200,8 @@ def mesh_options(f):
                      help="α in ξ = αRθ + (1−α)Rε, 0 = data-dependent, 1 = Delaunay-like "
                           "[default 0.7]."),
         click.option("--tau", type=float, default=None, callback=_nonneg,
-                     help="Dominance threshold τ for choosing templates (height units)."),
+                     help="Dominance threshold τ for choosing templates (height units; "
+                          "default 0.5 % of the robust height range, see `heightmesh info`)."),
         click.option("--levels", type=click.IntRange(min=1), default=None,
                      help="Highest decomposition level M (default from the raster size)."),
         click.option("--wavelet", default=None, callback=_wavelet_opt,

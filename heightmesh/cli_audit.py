@@ -73,6 +73,10 @@ def eval_cmd(dem, mesh, pixel_coords, max_error, as_json, report_png, band, enco
                 error_map=report_png is not None)
     out = eval_summary(m, field, loaded, dem=dem, max_error=max_error)
     out["warnings"] = list(field.warnings)
+    partial = out["coverage"] is not None and out["coverage"] < 1.0
+    if partial:
+        out["warnings"].append(f"{mesh} covers {out['coverage'] * 100:.4g}% of the meshable "
+                               f"samples of {dem}; the errors are over the covered ones")
 
     if report_png:
         from .picture import render_report_png
@@ -102,13 +106,13 @@ def eval_cmd(dem, mesh, pixel_coords, max_error, as_json, report_png, band, enco
         if report_png:
             click.echo(f"  picture: {report_png}")
     if not quiet:
-        for wmsg in field.warnings:
+        for wmsg in out["warnings"]:
             click.echo(f"heightmesh: warning: {wmsg}", err=True)
-        if out["coverage"] is not None and out["coverage"] < 1.0:
-            click.echo(f"heightmesh: warning: {mesh} covers {out['coverage'] * 100:.4g}% of "
-                       f"the meshable samples of {dem}; the errors are over the covered ones",
-                       err=True)
 
+    if max_error is not None and partial:
+        # a sample with no mesh above it has no error to hold to the bound: the gate fails
+        raise CheckFailed(f"{mesh}: covers {out['coverage'] * 100:.4g}% of the meshable samples "
+                          f"of {dem}, so --max-error {max_error:g} cannot hold at every sample")
     if max_error is not None and not out["bound_held"]:
         raise CheckFailed(f"{mesh}: max error {out['max_error']:.10g} at "
                           f"{_worst_text(out['worst'], pixel_coords)} exceeds --max-error "

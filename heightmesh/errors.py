@@ -16,6 +16,14 @@ class InputError(HeightmeshError, ValueError):
     exit_code = 3
 
 
+class OptionError(HeightmeshError, ValueError):
+    """An option value that this input cannot take (exit 2, as click's usage errors):
+    ``--band 3`` on a one-band raster, ``--levels`` beyond the raster's size,
+    ``--crs`` on a raster without georeferencing."""
+
+    exit_code = 2
+
+
 class OutputError(HeightmeshError, OSError):
     """An output cannot be written (exit 4)."""
 

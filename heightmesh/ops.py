@@ -641,7 +641,7 @@ def _removal_cost(s, v, ring, tris, cost, choice, limit):
 
 
 @njit(cache=True)
-def decimate(s, bound, protect, use_heap, since, sx=1.0, sy=1.0):
+def decimate(s, bound, protect, use_heap, since, sx=1.0, sy=1.0, max_live=0, hole_mode=2):
     """Greedy bound-keeping vertex removal: the vertex whose hole can be filled
     with the smallest maximum error goes first; its neighbours are re-costed.
 
@@ -652,6 +652,10 @@ def decimate(s, bound, protect, use_heap, since, sx=1.0, sy=1.0):
 
     Only vertices of triangles made at epoch ``since`` or later are candidates
     at the start (0: all): elsewhere nothing changed since the last pass.
+
+    ``max_live`` > 0 stops once at most that many triangles are left
+    (``--max-triangles``: then ``bound`` is inf and ``hole_mode`` 0, so each
+    removal is the one that raises the error least).
     """
     nv = s.cnt[NV]
     ring = np.empty(MAXPOLY, np.int64)
@@ -675,20 +679,22 @@ def decimate(s, bound, protect, use_heap, since, sx=1.0, sy=1.0):
         if s.vhe[v] < 0 or protect[v] or touched[v] == 0:
             continue
         c = _removal_cost(s, v, ring, tris, cost, choice, bound)
-        if c <= bound:
+        if c <= bound and c < INF:
             key[v] = -c
             hpush(key, tie, heap, pos, hc, 0, v)
     removed = 0
     nbr = np.empty(MAXPOLY, np.int64)
     dirty = np.zeros(nv, np.uint8)
     while hc[0] > 0:
+        if max_live > 0 and s.cnt[NLIVE] <= max_live:
+            break
         v = heap[0]
         hremove(key, tie, heap, pos, hc, 0, v)
         if dirty[v]:
             # its star changed since it was costed: cost it again, queue it again
             dirty[v] = 0
             c = _removal_cost(s, v, ring, tris, cost, choice, bound)
-            if c <= bound:
+            if c <= bound and c < INF:
                 key[v] = -c
                 hpush(key, tie, heap, pos, hc, 0, v)
             continue
@@ -697,7 +703,7 @@ def decimate(s, bound, protect, use_heap, since, sx=1.0, sy=1.0):
             continue
         for q in range(k):
             nbr[q] = ring[q]
-        if remove_vertex(s, v, bound, 2, sx, sy, use_heap, ring, tris, cost, choice, out, dmap):
+        if remove_vertex(s, v, bound, hole_mode, sx, sy, use_heap, ring, tris, cost, choice, out, dmap):
             removed += 1
             for q in range(k):
                 w = nbr[q]
@@ -708,7 +714,7 @@ def decimate(s, bound, protect, use_heap, since, sx=1.0, sy=1.0):
                 else:
                     # not queued (it was too costly): its new star may allow it
                     c = _removal_cost(s, w, ring, tris, cost, choice, bound)
-                    if c <= bound:
+                    if c <= bound and c < INF:
                         key[w] = -c
                         hpush(key, tie, heap, pos, hc, 0, w)
     return removed

@@ -237,18 +237,30 @@ def mesh(
         bound = float(opts.max_error)
         # insertions are legalised Delaunay (xi-legalisation was measured and
         # gave more triangles); alpha acts in the levels and the final swaps
-        ok = ref.complete(bound, opts.max_triangles)
-        if ok:
-            ref.clean_up(bound, opts.alpha)
-        else:
-            capped = True
-            warnings.append(
-                f"--max-triangles {opts.max_triangles} stopped refinement at max error "
-                f"{ref.max_error():.6g} above --max-error {bound:g}")
+        ref.complete(bound)
+        ref.clean_up(bound, opts.alpha)
         record(0, "complete", t_level)
-    elif opts.max_triangles is not None and ref.triangles > opts.max_triangles:
-        warnings.append(f"mesh has {ref.triangles} triangles, above --max-triangles "
-                        f"{opts.max_triangles} (the cap binds only with --max-error)")
+    elif (opts.target_error is not None and levels[-1]["max_error"] > opts.target_error):
+        warnings.append(
+            f"--target-error {opts.target_error:g} not met: the finest level's mesh has max error "
+            f"{levels[-1]['max_error']:.6g} (the paper's criterion gives no guarantee; "
+            f"--max-error does)")
+    if opts.max_triangles is not None and ref.triangles > opts.max_triangles:
+        # the cap: take vertices out, the least harmful first, until it fits
+        t_level = time.perf_counter()
+        before = ref.triangles
+        left = ref.reduce_to(opts.max_triangles)
+        entry = record(0, "cap", t_level)
+        what = (f"--max-triangles {opts.max_triangles}: reduced the mesh from {before:,} to "
+                f"{left:,} triangles, max error {entry['max_error']:.6g}")
+        if opts.max_error is not None and entry["max_error"] > bound:
+            capped = True
+            warnings.append(f"{what}, above --max-error {bound:g}")
+        else:
+            warnings.append(what)
+        if left > opts.max_triangles:
+            warnings.append(f"--max-triangles {opts.max_triangles}: {left:,} triangles is the "
+                            "fewest this domain allows (its corners and bends must stay)")
 
     final = ref.export().canonical()
     t_mesh = time.perf_counter() - t0

@@ -42,7 +42,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, OptionError
 from .field import HeightField
 
 __all__ = [
@@ -500,7 +500,7 @@ def _raster_from_ds(ds, label, out, *, band, encoding, max_bytes, for_mask):
         raise _err(label, f"an RGB(A) image needs --encoding terrain-rgb or --encoding terrarium "
                           f"(found {count} uint8 bands; or pick one band with --band)")
     if band is not None and band > count:
-        raise _err(label, f"band {band} requested, but the raster has {count} "
+        raise OptionError(f"{label}: --band {band} requested, but the raster has {count} "
                           f"band{'s' if count != 1 else ''}")
     if use_decode:
         if band is not None:
@@ -582,7 +582,7 @@ def read(path, *, band: int | None = None, encoding: str | None = None, z_scale:
     meta: dict[str, Any] = {}
     if _looks_pgm(path):
         if band is not None and band != 1:
-            raise _err(label, f"band {band} requested, but a PGM has 1 band")
+            raise OptionError(f"{label}: --band {band} requested, but a PGM has 1 band")
         samples, info = _read_pgm_file(path, label, max_bytes)
         warn += info["warnings"]
         meta.update(maxval=info["maxval"], format=info["format"])

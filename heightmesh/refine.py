@@ -96,7 +96,9 @@ class Refiner:
     def complete(self, bound: float, max_triangles: int | None = None) -> bool:
         """Insert worst samples until the bound holds; False if the cap stopped it.
 
-        Each insertion is legalised Delaunay.
+        Each insertion is legalised Delaunay. (The pipeline runs it uncapped:
+        the clean-up after it removes a third or more of what it inserts, so a
+        cap here would stop far short of what fits; see :meth:`reduce_to`.)
         """
         s = self.state
         if not self.use_heap:
@@ -112,6 +114,15 @@ class Refiner:
                 self._ensure(len(self.state.vr), len(self.state.talive))
                 continue
             return rc == 0
+
+    def reduce_to(self, max_triangles: int) -> int:
+        """Remove vertices, the one whose removal raises the error least first,
+        until at most ``max_triangles`` are left (or nothing more can go without
+        changing the domain); returns the triangles left."""
+        protect = np.zeros(len(self.state.vr), np.uint8)
+        ops.decimate(self.state, np.inf, protect, self.use_heap, 0, self.sx, self.sy,
+                     int(max_triangles), 0)
+        return self.triangles
 
     def clean_up(self, bound: float, alpha: float, rounds: int = 2) -> None:
         """Take out what the bound does not need; never breaks the bound."""

@@ -94,6 +94,15 @@ def test_mesh_writes_every_format_and_a_true_report(tmp_path, pgm):
     assert report["input"]["shape"] == [40, 56]
     assert report["parameters"]["max_error"] == 0.5
     assert report["parameters"]["target_error"] is None
+    # every option of the command, defaults included (null where unset)
+    params = report["parameters"]
+    for k in ("output", "out_dir", "format", "report", "report_png", "emit_levels", "normals",
+              "ascii", "check", "quiet", "debug", "band", "encoding", "z_scale", "cell_size",
+              "crs", "region", "max_triangles", "delta_d", "delta_lambda", "alpha", "tau",
+              "levels", "wavelet", "denoise"):
+        assert k in params, k
+    assert params["output"] == [str(o) for o in outs] and params["out_dir"] is None
+    assert params["report"] == str(rep) and params["check"] is True
     assert {"read", "analyse", "mesh", "write", "total"} <= set(report["seconds"])
     stages = [lv["stage"] for lv in report["levels"]]
     assert stages[0] == "template" and stages[-1] == "complete" and "refine" in stages
@@ -120,15 +129,16 @@ def test_report_to_stdout_is_json(pgm, tmp_path):
 
 
 def test_reports_are_deterministic_but_for_seconds(pgm, tmp_path):
-    a, b = tmp_path / "a", tmp_path / "b"
-    a.mkdir()
-    b.mkdir()
-    for d in (a, b):
+    # the same command twice (same output paths: they are options, and the report lists them)
+    d = tmp_path
+    runs = []
+    for _ in range(2):
         assert run(["mesh", pgm, "--max-error", "0.7", "-o", d / "m.glb", "-o", d / "m.ply",
                     "--report", d / "r.json", "-q"]).exit_code == 0
-    assert (a / "m.glb").read_bytes() == (b / "m.glb").read_bytes()
-    assert (a / "m.ply").read_bytes() == (b / "m.ply").read_bytes()
-    ra, rb = json.loads((a / "r.json").read_text()), json.loads((b / "r.json").read_text())
+        runs.append({n: (d / n).read_bytes() for n in ("m.glb", "m.ply", "r.json")})
+    assert runs[0]["m.glb"] == runs[1]["m.glb"]
+    assert runs[0]["m.ply"] == runs[1]["m.ply"]
+    ra, rb = json.loads(runs[0]["r.json"]), json.loads(runs[1]["r.json"])
 
     def strip(rep):
         rep = dict(rep)
@@ -216,6 +226,10 @@ def test_batch_out_dir_formats_and_one_failure(tmp_path):
         assert json.loads((out / f"{stem}.json").read_text())["max_error"] <= 1
     assert not (out / "c.glb").exists()
     assert "c.pgm" in r.output and "2 of 3 inputs meshed" in r.output
+    # the table names each input in full, however long its path
+    rows = {ln.split()[0]: ln for ln in r.output.splitlines() if ln.startswith(str(tmp_path))}
+    assert set(rows) == {str(a), str(b), str(bad)}
+    assert rows[str(bad)].endswith("failed (exit 3)") and rows[str(a)].endswith("ok")
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -342,3 +356,50 @@ def test_denoise_reports_original_errors(tmp_path):
     assert report["max_error"] <= 0.5
     assert report["original_max_error"] > report["max_error"]
     assert report["original_rms_error"] > 0
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--report", "{out}"], "-o and --report name the same file"),
+    (["-o", "{out}"], "-o and -o name the same file"),
+    (["--report-png", "{out}"], "-o and --report-png name the same file"),
+    (["--emit-levels", "L{{level}}.stl"], "--emit-levels"),
+    (["--crs", "EPSG:4326"], "not a projected CRS"),
+])
+def test_option_conflicts_are_usage_errors_before_any_work(pgm, tmp_path, args, says):
+    out = tmp_path / "m.glb"
+    extra = [a.format(out=out) for a in args]
+    r = CliRunner().invoke(main, ["mesh", str(pgm), "-o", str(out)] + extra)
+    assert r.exit_code == 2, r.output
+    assert says in r.output
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--levels", "20"], "--levels 20 is too many"),
+    (["--crs", "EPSG:32633"], "--crs needs a georeferenced raster"),
+    (["--band", "3"], "--band 3 requested"),
+])
+def test_option_values_this_raster_cannot_take_exit_2(pgm, tmp_path, args, says):
+    out = tmp_path / "m.glb"
+    r = CliRunner().invoke(main, ["mesh", str(pgm), "-o", str(out)] + args)
+    assert r.exit_code == 2, r.output
+    assert says in r.output and "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_target_error_not_met_is_a_warning(tmp_path):
+    z = hill(40, 56)
+    z[:, 28:] += 300.0  # a cliff the level loop cannot resolve to 0.01
+    src = write_pgm(tmp_path / "cliff.pgm", z)
+    rep = tmp_path / "r.json"
+    r = CliRunner().invoke(main, ["mesh", str(src), "--target-error", "0.01", "-o",
+                                  str(tmp_path / "m.ply"), "--report", str(rep)])
+    assert r.exit_code == 0, r.output
+    report = json.loads(rep.read_text())
+    assert report["max_error"] > 0.01  # the paper's criterion stops at the finest level
+    assert any("--target-error 0.01 not met" in w for w in report["warnings"])
+    assert "not met" in r.output
+    met = CliRunner().invoke(main, ["mesh", str(src), "--target-error", "1e6", "-o",
+                                    str(tmp_path / "m.ply"), "--report", str(rep)])
+    assert met.exit_code == 0
+    assert not any("not met" in w for w in json.loads(rep.read_text())["warnings"])

@@ -399,3 +399,19 @@ def test_eval_crs_like_mesh(tmp_path):
     # the default frame (the centre's zone, EPSG:32633) puts the vertices elsewhere
     other = eval_json(p, out)
     assert other["vertices_on_samples"] is False
+
+
+def test_eval_gate_fails_a_mesh_that_does_not_cover_the_dem(dem, tmp_path):
+    # one cell of the DEM meshed exactly: zero error where it is, nothing elsewhere
+    p, z = dem
+    rows, _ = z.shape
+    pts = [(0, 0), (1, 0), (0, 1), (1, 1)]  # (col, row)
+    pos = [(c, rows - 1 - r, float(z[r, c])) for c, r in pts]
+    obj = write_obj(tmp_path / "corner.obj", pos, [(0, 2, 3), (0, 3, 1)])
+    got = eval_json(p, obj)
+    assert got["max_error"] == 0.0 and got["coverage"] < 0.01
+    assert any("covers" in w for w in got["warnings"])
+    res = run("eval", p, obj, "--max-error", "1000", code=1)
+    assert "cannot hold at every sample" in res.stderr
+    quiet = run("eval", p, obj, "--max-error", "1000", "-q", code=1)
+    assert "covers" in quiet.stderr  # the failure is said even with --quiet

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from fixtures_readers import DATA_DIR, WS, pgm_bytes, utm_transform, write_tif  # noqa: F401 (first: sys.path)
 
 from heightmesh import readers as R
-from heightmesh.errors import InputError
+from heightmesh.errors import InputError, OptionError
 from heightmesh.field import HeightField
 
 warnings.filterwarnings("ignore", message=".*no geotransform.*")
@@ -225,7 +225,9 @@ def test_pgm_too_small_to_mesh(tmp_path):
 def test_pgm_band_other_than_1(tmp_path):
     p = put(tmp_path, "a.pgm", pgm_bytes([[1, 2], [3, 4]], 255))
     assert R.read(p, band=1).shape == (2, 2)
-    expect_input_error(p, band=2, contains=("band 2", "1 band"))
+    # a band the file does not have is a bad option value (exit 2), named in the message
+    with pytest.raises(OptionError, match=r"--band 2 requested, but a PGM has 1 band"):
+        R.read(p, band=2)
 
 
 def test_pgm_memory_checked_from_header(tmp_path):
@@ -524,7 +526,8 @@ def test_geotiff_multiband_warning_and_band(tmp_path):
     g = R.read(p, band=2)
     assert g.band == 2 and g.z[1, 1] == 20 and g.z[0, 0] == 2
     assert not any("bands" in w for w in g.warnings)
-    expect_input_error(p, band=4, contains=("band 4", "3 bands"))
+    with pytest.raises(OptionError, match=r"mb\.tif: --band 4 requested, but the raster has 3 bands"):
+        R.read(p, band=4)
 
 
 def test_geotiff_rgb_uint8_without_encoding_warns_not_error(tmp_path):
