@@ -450,14 +450,31 @@ def case_key(dem: str, params: dict[str, Any]) -> str:
     return f"{dem}|{canonical_options(params)}"
 
 
-def run_case(dem: str, opts, read_kw: dict, region: str | None = None) -> dict[str, Any]:
-    """Mesh one DEM and return its baseline entry (plus ``bound_broken``, ``capped``)."""
+def run_case(dem: str, opts, read_kw: dict, region: str | None = None, *, job=None,
+             job_kw: dict | None = None, crs: str | None = None) -> dict[str, Any]:
+    """Mesh one DEM and return its baseline entry (plus ``bound_broken``, ``capped``,
+    ``faults``).
+
+    With ``job`` (a :class:`heightmesh.batch.Job`) the run also writes what the job
+    asks for (report, picture, level meshes) and runs the checker if ``job_kw`` says
+    so, exactly as ``heightmesh mesh`` does.
+    """
     from . import pipeline
     from .readers import read, read_region
 
-    field = read(dem, **read_kw)
-    mask = read_region(region, field) if region else None
-    result = pipeline.mesh(field, opts, region=mask)
+    faults: list[str] = []
+    if job is not None:
+        from .batch import mesh_job
+
+        _rep, result, faults = mesh_job(job, opts, read_kw=read_kw, region=region, **job_kw)
+        field = result.original if result.original is not None else result.field
+    else:
+        from .batch import options_fit
+
+        field = read(dem, **read_kw)
+        options_fit(dem, field, opts, crs)
+        mask = read_region(region, field) if region else None
+        result = pipeline.mesh(field, opts, region=mask)
     s = result.summary
     entry: dict[str, Any] = {
         "triangles": int(result.mesh.n_triangles),
@@ -470,7 +487,8 @@ def run_case(dem: str, opts, read_kw: dict, region: str | None = None) -> dict[s
     broken = bool(getattr(result, "capped", False))
     if bound is not None and entry["max_error"] > float(bound) + bound_slack(field, bound):
         broken = True  # judged as --check judges it
-    return {"entry": entry, "bound_broken": broken, "capped": bool(getattr(result, "capped", False))}
+    return {"entry": entry, "bound_broken": broken,
+            "capped": bool(getattr(result, "capped", False)), "faults": faults}
 
 
 @dataclass

@@ -38,6 +38,28 @@ def _needs_stem(value, name, several):
         raise click.UsageError("--report - (stdout) takes one input")
 
 
+def plan_outputs(inputs, report, report_png, emit_levels):
+    """Check the side outputs' patterns; returns input -> (report, report_png, emit_levels)."""
+    from .writers import format_for_path
+
+    several = len(inputs) > 1
+    if emit_levels is not None and "{level}" not in emit_levels:
+        raise click.UsageError("--emit-levels needs a {level} placeholder")
+    if emit_levels is not None:
+        try:
+            format_for_path(emit_levels)
+        except ValueError as err:
+            raise click.BadParameter(str(err), param_hint="--emit-levels")
+    _needs_stem(report, "--report", several)
+    _needs_stem(report_png, "--report-png", several)
+    _needs_stem(emit_levels, "--emit-levels", several)
+
+    def sub(inp):
+        stem = Path(inp).stem
+        return tuple(v.replace("{stem}", stem) if v else v for v in (report, report_png, emit_levels))
+    return sub
+
+
 def plan_jobs(ctx, inputs, outputs, out_dir, formats, report, report_png, emit_levels):
     several = len(inputs) > 1
     if outputs and out_dir:
@@ -55,16 +77,7 @@ def plan_jobs(ctx, inputs, outputs, out_dir, formats, report, report_png, emit_l
             format_for_path(o)
         except ValueError as err:
             raise click.BadParameter(str(err), param_hint="-o")
-    if emit_levels is not None and "{level}" not in emit_levels:
-        raise click.UsageError("--emit-levels needs a {level} placeholder")
-    if emit_levels is not None:
-        try:
-            format_for_path(emit_levels)
-        except ValueError as err:
-            raise click.BadParameter(str(err), param_hint="--emit-levels")
-    _needs_stem(report, "--report", several)
-    _needs_stem(report_png, "--report-png", several)
-    _needs_stem(emit_levels, "--emit-levels", several)
+    sub = plan_outputs(inputs, report, report_png, emit_levels)
     if out_dir:
         try:
             Path(out_dir).mkdir(parents=True, exist_ok=True)
@@ -81,8 +94,7 @@ def plan_jobs(ctx, inputs, outputs, out_dir, formats, report, report_png, emit_l
             outs = [str(Path(out_dir) / f"{stem}.{f}") for f in (formats or ["glb"])]
         else:
             outs = list(outputs)
-        sub = (lambda v: v.replace("{stem}", stem) if v else v)
-        job = Job(inp, outs, sub(report), sub(report_png), sub(emit_levels))
+        job = Job(inp, outs, *sub(inp))
         _no_collisions(job)
         jobs.append(job)
     return jobs
@@ -165,7 +177,7 @@ def _write_text(path, text):
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def _options_fit(label, field, opts, crs) -> None:
+def options_fit(label, field, opts, crs) -> None:
     """Option values this raster cannot take are usage errors, found before the meshing."""
     from .analysis import max_levels
     from .coords import output_frame
@@ -182,13 +194,33 @@ def _options_fit(label, field, opts, crs) -> None:
 
 
 def run_one(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, region, params):
+    """Mesh, write and report one input; raises CheckFailed (exit 1) after writing
+    everything when --check found a fault or --max-triangles left the bound broken."""
+    rep, result, faults = mesh_job(job, opts, normals=normals, ascii_ply=ascii_ply,
+                                   run_check=run_check, read_kw=read_kw, crs=crs, region=region,
+                                   params=params)
+    if faults:
+        raise CheckFailed(f"{job.input}: --check found {len(faults)} fault(s): {faults[0]}")
+    if result.capped:
+        raise CheckFailed(f"{job.input}: " + cap_message(result))
+    return rep
+
+
+def cap_message(result) -> str:
+    said = [w for w in result.warnings if w.startswith("--max-triangles") and "above" in w]
+    return said[0] if said else "--max-triangles left the error above --max-error"
+
+
+def mesh_job(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, region, params):
+    """Everything ``run_one`` does, without raising for a failed check:
+    returns (report, MeshResult, mesh-checker faults)."""
     from .pipeline import mesh, world_positions
     from .readers import read, read_region
     from .writers import vertex_normals, write_mesh
 
     t0 = time.perf_counter()
     field = read(job.input, **read_kw)
-    _options_fit(job.input, field, opts, crs)
+    options_fit(job.input, field, opts, crs)
     mask = read_region(region, field) if region else None
     t_read = time.perf_counter() - t0
     result = mesh(field, opts, region=mask, keep_levels=bool(job.emit_levels or job.report_png))
@@ -242,11 +274,7 @@ def run_one(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, regi
     if job.report:
         _write_text(job.report, dumps_report(rep))
     job.result = rep
-    if faults:
-        raise CheckFailed(f"{job.input}: --check found {len(faults)} fault(s): {faults[0]}")
-    if result.capped:
-        raise CheckFailed(f"{job.input}: " + result.warnings[-1])
-    return rep
+    return rep, result, faults
 
 
 def _zs_field(result):
@@ -267,9 +295,10 @@ def _summary_line(job: Job) -> str:
             f"in {r['seconds']['total']:.2f} s -> {outs}")
 
 
-def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw, crs, region,
-             argv):
-    params = parameters(opts, {
+def job_parameters(opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw, crs, region,
+                   argv) -> dict:
+    """The report's ``parameters``: every option of the command, defaults included."""
+    return parameters(opts, {
         "band": read_kw.get("band"), "encoding": read_kw.get("encoding"),
         "z_scale": read_kw.get("z_scale"), "cell_size": read_kw.get("cell_size"),
         "crs": crs, "region": region, "normals": bool(normals), "ascii": bool(ascii_ply),
@@ -281,6 +310,13 @@ def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
         "report": argv.get("report"), "report_png": argv.get("report_png"),
         "quiet": bool(quiet), "debug": bool(debug),
     })
+
+
+def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw, crs, region,
+             argv):
+    params = job_parameters(opts, quiet=quiet, debug=debug, normals=normals, ascii_ply=ascii_ply,
+                            run_check=run_check, read_kw=read_kw, crs=crs, region=region,
+                            argv=argv)
     several = len(jobs) > 1
     show_bar = several and not quiet and sys.stderr.isatty()
     bar = click.progressbar(length=len(jobs), file=sys.stderr, label="meshing") if show_bar else None

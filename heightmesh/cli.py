@@ -215,6 +215,25 @@ def mesh_options(f):
     return f
 
 
+def output_options(f):
+    """What a run writes besides the mesh, and the checker (mesh and regress)."""
+    opts = [
+        click.option("--emit-levels", default=None,
+                     help="Also write each refined level mesh; {level} in the pattern is the "
+                          "level."),
+        click.option("--normals", is_flag=True, help="Write vertex normals."),
+        click.option("--ascii", "ascii_ply", is_flag=True, help="ASCII PLY instead of binary."),
+        click.option("--report", default=None, help="JSON report file; - for stdout."),
+        click.option("--report-png", default=None, help="The picture: hillshade + wireframe, "
+                     "error map, per-level chart."),
+        click.option("--check", "run_check", is_flag=True,
+                     help="Run the full mesh checker on the result; exit 1 on any fault."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
 def run_options(f):
     opts = [
         click.option("--quiet", "-q", is_flag=True, help="No summary on stderr."),
@@ -323,15 +342,7 @@ def _format_list(ctx, param, value):
               help="With --out-dir: comma-separated formats [default glb].")
 @input_options
 @mesh_options
-@click.option("--emit-levels", default=None,
-              help="Also write each refined level mesh; {level} in the pattern is the level.")
-@click.option("--normals", is_flag=True, help="Write vertex normals.")
-@click.option("--ascii", "ascii_ply", is_flag=True, help="ASCII PLY instead of binary.")
-@click.option("--report", default=None, help="JSON report file; - for stdout.")
-@click.option("--report-png", default=None, help="The picture: hillshade + wireframe, "
-              "error map, per-level chart.")
-@click.option("--check", "run_check", is_flag=True,
-              help="Run the full mesh checker on the result; exit 1 on any fault.")
+@output_options
 @run_options
 @click.pass_context
 def mesh_cmd(ctx, inputs, outputs, out_dir, formats, emit_levels, normals, ascii_ply, report,

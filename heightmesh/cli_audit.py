@@ -13,7 +13,8 @@ from pathlib import Path
 
 import click
 
-from .cli import EXIT_HELP, build_options, input_options, mesh_options, read_input, run_options
+from .cli import (EXIT_HELP, build_options, input_options, mesh_options, output_options, read_input,
+                  run_options)
 from .errors import CheckFailed, HeightmeshError, InputError
 
 
@@ -133,9 +134,12 @@ def eval_cmd(dem, mesh, pixel_coords, max_error, as_json, report_png, band, enco
               help="Allowed relative growth of triangles, vertices, max and rms error.")
 @input_options
 @mesh_options
+@output_options
 @run_options
-def regress_cmd(dems, baseline, update, tolerance, band, encoding, z_scale, cell_size, crs,
-                quiet, debug, **mesh_kw):
+@click.pass_context
+def regress_cmd(ctx, dems, baseline, update, tolerance, band, encoding, z_scale, cell_size, crs,
+                emit_levels, normals, ascii_ply, report, report_png, run_check, quiet, debug,
+                **mesh_kw):
     """CI regression check: mesh each DEM and compare with a baseline.
 
     Compares triangles, vertices, max_error and rms_error per DEM and option set with the
@@ -151,18 +155,32 @@ def regress_cmd(dems, baseline, update, tolerance, band, encoding, z_scale, cell
     """
     from .audit import (case_key, case_parameters, compare, format_table, load_baseline,
                         run_case, write_baseline)
+    from .batch import Job, job_parameters, plan_outputs
 
     opts = build_options(mesh_kw)
     try:
         opts.validate()
     except ValueError as err:
         raise click.UsageError(str(err))
+    if report == "-":
+        raise click.UsageError("regress prints its table on stdout: give --report a file")
     region = mesh_kw.get("region")
     read_kw = dict(band=band, encoding=encoding, z_scale=z_scale, cell_size=cell_size)
+    # what each case writes besides its figures (the same options as `heightmesh mesh`)
+    sub = plan_outputs(dems, report, report_png, emit_levels)
+    job_kw = None
+    if report or report_png or emit_levels or run_check:
+        argv = dict(ctx.params)
+        job_kw = dict(normals=normals, ascii_ply=ascii_ply, run_check=run_check, crs=crs,
+                      params=job_parameters(opts, quiet=quiet, debug=debug, normals=normals,
+                                            ascii_ply=ascii_ply, run_check=run_check,
+                                            read_kw=read_kw, crs=crs, region=region,
+                                            argv=argv))
     base = load_baseline(baseline, missing_ok=update)  # malformed → exit 3 before meshing
     params = case_parameters(opts, read_kw, region)
 
     results = []
+    faulty: list[str] = []
     fresh: dict[str, dict] = {}
     error_code = 0
     seen = set()
@@ -171,8 +189,9 @@ def regress_cmd(dems, baseline, update, tolerance, band, encoding, z_scale, cell
         if key in seen:
             continue
         seen.add(key)
+        job = Job(dem, [], *sub(dem)) if job_kw is not None else None
         try:
-            run = run_case(dem, opts, read_kw, region)
+            run = run_case(dem, opts, read_kw, region, job=job, job_kw=job_kw, crs=crs)
         except HeightmeshError as err:
             msg = str(err).splitlines()[0] if str(err) else type(err).__name__
             results.append(compare(key, dem, None, base.get(key), tolerance, error=msg))
@@ -188,6 +207,9 @@ def regress_cmd(dems, baseline, update, tolerance, band, encoding, z_scale, cell
         fresh[key] = run["entry"]
         results.append(compare(key, dem, run["entry"], base.get(key), tolerance,
                                bound_broken=run["bound_broken"], update=update))
+        if run["faults"]:
+            faulty.append(f"{dem}: --check found {len(run['faults'])} fault(s): {run['faults'][0]}")
+            click.echo(f"heightmesh: error: {faulty[-1]}", err=True)
 
     if not quiet:
         click.echo(format_table(results, tolerance))
@@ -205,6 +227,9 @@ def regress_cmd(dems, baseline, update, tolerance, band, encoding, z_scale, cell
     failed = [r for r in results if r.failed and (not update or r.status == "bound")]
     if error_code:
         sys.exit(error_code)
+    if faulty:
+        raise CheckFailed(f"regress: {faulty[0]}"
+                          + (f" (and {len(faulty) - 1} more)" if len(faulty) > 1 else ""))
     if failed:
         def why(r):
             if r.status == "missing":

@@ -211,3 +211,49 @@ def test_case_keys_are_canonical():
                         dict(rk, z_scale=2.0), "r.geojson")
     assert canonical_options(c) == "denoise,levels=3,max_error=1.0,region=\"r.geojson\",z_scale=2.0"
     assert canonical_options(case_parameters(build_options({}), rk, None)) == "defaults"
+
+
+def test_regress_takes_the_mesh_output_options(tmp_path, dems):
+    """The contract's meshing options apply to regress too: each case can write its
+    report, picture and level meshes, and run the checker, as `mesh` does."""
+    import trimesh
+
+    from heightmesh.readers import read
+    from heightmesh.gridmesh import GridMesh  # noqa: F401
+
+    bl = baseline_of(tmp_path, dems)
+    out = tmp_path / "out"
+    out.mkdir()
+    res = run("regress", *dems, "--baseline", bl, *OPTS, "--check", "--report",
+              out / "{stem}.json", "--report-png", out / "{stem}.png", "--emit-levels",
+              out / "{stem}_L{level}.ply", "--ascii", "--normals", code=0)
+    base = json.loads(bl.read_text())
+    for d in dems:
+        stem = d.stem
+        rep = json.loads((out / f"{stem}.json").read_text())
+        # the report is the one `mesh` writes, with the figures regress compared
+        entry = base[f"{d}|max_error=6.0"]
+        assert rep["triangles"] == entry["triangles"] and rep["max_error"] == entry["max_error"]
+        assert rep["max_error"] <= 6.0
+        assert rep["parameters"]["check"] is True and rep["parameters"]["ascii"] is True
+        assert (out / f"{stem}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        refined = [lv for lv in rep["levels"] if lv["stage"] == "refine"]
+        assert refined
+        for lv in refined:
+            p = out / f"{stem}_L{lv['level']}.ply"
+            assert p.read_bytes().startswith(b"ply\nformat ascii")
+            m = trimesh.load(p, process=False)
+            assert len(m.faces) == lv["triangles"]
+        assert read(str(d)).shape == tuple(rep["input"]["shape"])
+    assert "same" in res.output
+
+
+def test_regress_output_option_errors(tmp_path, dems):
+    bl = baseline_of(tmp_path, dems)
+    r = run("regress", *dems, "--baseline", bl, *OPTS, "--report", tmp_path / "r.json", code=2)
+    assert "{stem}" in r.output
+    r = run("regress", dems[0], "--baseline", bl, *OPTS, "--report", "-", code=2)
+    assert "table on stdout" in r.output
+    r = run("regress", dems[0], "--baseline", bl, *OPTS, "--emit-levels", tmp_path / "x.ply",
+            code=2)
+    assert "{level}" in r.output
