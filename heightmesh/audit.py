@@ -118,7 +118,12 @@ def load_mesh(path) -> LoadedMesh:
         kw: dict[str, Any] = {"process": False}
         if fmt == "obj":
             kw["maintain_order"] = True  # keep every vertex, unreferenced ones too
-        loaded = trimesh.load(shown, file_type=ext.lstrip("."), **kw)
+        import warnings
+
+        with warnings.catch_warnings():
+            # trimesh warns about texture coordinates and the like, which eval does not use
+            warnings.simplefilter("ignore", RuntimeWarning)
+            loaded = trimesh.load(shown, file_type=ext.lstrip("."), **kw)
     except InputError:
         raise
     except MemoryError as err:

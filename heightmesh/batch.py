@@ -43,6 +43,8 @@ def plan_outputs(inputs, report, report_png, emit_levels):
     from .writers import format_for_path
 
     several = len(inputs) > 1
+    if report_png == "-":
+        raise click.UsageError("--report-png needs a file name (a PNG does not go to stdout)")
     if emit_levels is not None and "{level}" not in emit_levels:
         raise click.UsageError("--emit-levels needs a {level} placeholder")
     if emit_levels is not None:

@@ -272,7 +272,7 @@ def build_options(kw) -> "MeshOptions":  # noqa: F821
 # info
 
 
-@main.command()
+@main.command(epilog=EXIT_HELP)
 @click.argument("input", type=click.Path(dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @input_options

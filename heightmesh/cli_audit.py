@@ -68,6 +68,8 @@ def eval_cmd(dem, mesh, pixel_coords, max_error, as_json, report_png, band, enco
     if max_error is not None and not (math.isfinite(max_error) and max_error >= 0):
         raise click.BadParameter(f"must be a finite number >= 0, got {max_error}",
                                  param_hint="--max-error")
+    if report_png == "-":
+        raise click.UsageError("--report-png needs a file name (a PNG does not go to stdout)")
     field = read_input(dem, band, encoding, z_scale, cell_size)
     loaded = load_mesh(mesh)
     m = measure(field, loaded, crs=crs, pixel_coords=pixel_coords,

@@ -403,3 +403,17 @@ def test_target_error_not_met_is_a_warning(tmp_path):
                                     str(tmp_path / "m.ply"), "--report", str(rep)])
     assert met.exit_code == 0
     assert not any("not met" in w for w in json.loads(rep.read_text())["warnings"])
+
+
+def test_report_png_to_stdout_is_refused(pgm, tmp_path):
+    out = tmp_path / "m.glb"
+    r = CliRunner().invoke(main, ["mesh", str(pgm), "-o", str(out), "--report-png", "-"])
+    assert r.exit_code == 2 and "PNG does not go to stdout" in r.output
+    assert not out.exists() and not (Path.cwd() / "-").exists()
+
+
+def test_every_command_help_lists_the_exit_codes():
+    for cmd in (["mesh"], ["info"], ["eval"], ["regress"]):
+        r = CliRunner().invoke(main, cmd + ["--help"])
+        assert r.exit_code == 0
+        assert "Exit codes" in r.output or "exit codes" in r.output.lower(), cmd

@@ -415,3 +415,4 @@ def test_eval_gate_fails_a_mesh_that_does_not_cover_the_dem(dem, tmp_path):
     assert "cannot hold at every sample" in res.stderr
     quiet = run("eval", p, obj, "--max-error", "1000", "-q", code=1)
     assert "covers" in quiet.stderr  # the failure is said even with --quiet
+
