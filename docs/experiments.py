@@ -754,6 +754,10 @@ completion starts from), the final mesh, and the same run with the level loop sp
   maximum errors instead of their maximum, 29,858 triangles at α = 0; errors below the bound
   counted as the bound, 30,115; a full Delaunay re-legalisation of the level mesh before the
   completion, 28,460 (α = 1: 28,236). None reaches α = 1, and the last erases what α = 0 asks for.
+  On the current build one more: the level-m swaps judging R_ε against the level-m wavelet
+  approximation (details of levels ≤ m set to zero) instead of the full-resolution samples, so
+  that each level's swaps follow that level's shape: 30,192 triangles at α = 0 (30,385 with
+  level m + 1), against 29,899 as built; α = 0.7 and 1 move by under 0.4 %.
 """
 
 

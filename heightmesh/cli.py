@@ -282,9 +282,13 @@ def info(input, as_json, band, encoding, z_scale, cell_size, crs, quiet, debug):
     from . import analysis
     from .readers import raster_summary
 
-    field = read_input(input, band, encoding, z_scale, cell_size)
+    from .readers import read
+
+    # info describes what is there, meshable or not (mesh refuses the latter)
+    field = read(input, band=band, encoding=encoding, z_scale=z_scale, cell_size=cell_size,
+                 meshable=False)
     out = raster_summary(field)
-    out["suggested"] = analysis.suggest(field)
+    out["suggested"] = None if "unmeshable" in field.meta else analysis.suggest(field)
     out["warnings"] = list(field.warnings)
     if as_json:
         click.echo(json.dumps(out, sort_keys=True, allow_nan=False, indent=2))
@@ -296,8 +300,9 @@ def info(input, as_json, band, encoding, z_scale, cell_size, crs, quiet, debug):
         click.echo(f"  nodata: {out['nodata']}  valid samples: {out['valid_samples']}")
         click.echo(f"  heights: {out['min']} … {out['max']}")
         s = out["suggested"]
-        click.echo(f"  suggested: --levels {s['levels']} --delta-d {s['delta_d']:.4g} "
-                   f"--tau {s['tau']:.4g}")
+        if s is not None:
+            click.echo(f"  suggested: --levels {s['levels']} --delta-d {s['delta_d']:.4g} "
+                       f"--tau {s['tau']:.4g}")
         for w in out["warnings"]:
             click.echo(f"  warning: {w}", err=True)
 

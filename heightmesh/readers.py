@@ -556,7 +556,8 @@ def _raster_from_ds(ds, label, out, *, band, encoding, max_bytes, for_mask):
 # --------------------------------------------------------------------------- read
 
 def read(path, *, band: int | None = None, encoding: str | None = None, z_scale: float = 1.0,
-         cell_size: float = 1.0, max_bytes: int | None = None) -> HeightField:
+         cell_size: float = 1.0, max_bytes: int | None = None,
+         meshable: bool = True) -> HeightField:
     """Read a height field.
 
     ``.pgm``/``.pnm`` files or files starting with ``P2``/``P5`` go to the own PGM parser;
@@ -573,6 +574,9 @@ def read(path, *, band: int | None = None, encoding: str | None = None, z_scale:
     - memory: meshing is estimated at ``BYTES_PER_SAMPLE`` = 64 bytes per sample; from the
       header, before any pixel is read, ``rows × cols × 64`` must fit in ``max_bytes`` (when
       given) and in the available memory, else InputError "needs about X GiB, Y GiB available".
+    - ``meshable=False`` (``heightmesh info``): a raster smaller than 2×2 or with no 2×2
+      block of valid samples is returned with a warning saying why it cannot be meshed,
+      instead of an InputError.
     """
     _check_params(band, encoding, z_scale, cell_size)
     label = _label(path)
@@ -604,8 +608,11 @@ def read(path, *, band: int | None = None, encoding: str | None = None, z_scale:
         if "encoding" in res:
             meta["encoding"] = res["encoding"]
     rows, cols = raw.shape
+    unmeshable = []
     if rows < 2 or cols < 2:
-        raise _err(label, f"too small to mesh: {rows}×{cols}; need at least 2×2")
+        unmeshable.append(f"too small to mesh: {rows}×{cols}; need at least 2×2")
+        if meshable:
+            raise _err(label, unmeshable[-1])
     if raw.dtype.kind == "f":
         inf = np.isinf(raw) & valid
         if inf.any():
@@ -625,9 +632,14 @@ def read(path, *, band: int | None = None, encoding: str | None = None, z_scale:
     field = HeightField(z=z, valid=valid, transform=transform, crs=crs, nodata=nodata,
                         dtype=dtype, path=label, band=b, cell_size=float(cell_size),
                         warnings=warn, meta=meta)
-    if not field.valid_cells().any():
-        raise _err(label, f"no valid cell: no 2×2 block of valid samples "
+    if not unmeshable and not field.valid_cells().any():
+        unmeshable.append(f"no valid cell: no 2×2 block of valid samples "
                           f"({field.valid_samples} valid samples of {rows * cols})")
+        if meshable:
+            raise _err(label, unmeshable[-1])
+    if unmeshable:
+        field.warnings.append("cannot be meshed: " + unmeshable[0])
+        field.meta["unmeshable"] = unmeshable[0]
     return field
 
 

@@ -417,3 +417,31 @@ def test_every_command_help_lists_the_exit_codes():
         r = CliRunner().invoke(main, cmd + ["--help"])
         assert r.exit_code == 0
         assert "Exit codes" in r.output or "exit codes" in r.output.lower(), cmd
+
+
+@pytest.mark.parametrize("text, why", [
+    ("P2 5 1 255\n1 2 3 4 5\n", "too small to mesh: 1×5"),
+    ("P2 1 1 255\n7\n", "too small to mesh: 1×1"),
+])
+def test_info_describes_a_raster_that_cannot_be_meshed(tmp_path, text, why):
+    p = tmp_path / "thin.pgm"
+    p.write_text(text)
+    r = run(["info", p, "--json"])
+    assert r.exit_code == 0, r.output
+    info = json.loads(r.stdout)
+    assert info["suggested"] is None
+    assert any(why in w for w in info["warnings"])
+    # mesh still refuses it, as an input error
+    m = CliRunner().invoke(main, ["mesh", str(p), "-o", str(tmp_path / "m.ply")])
+    assert m.exit_code == 3 and why in m.output
+
+
+def test_info_on_a_raster_with_no_valid_cell(tmp_path):
+    z = np.full((4, 5), np.nan, np.float32)
+    z[0, 0] = 3.0
+    p = write_tif(tmp_path / "sparse.tif", z, nodata=None)
+    r = run(["info", p, "--json"])
+    assert r.exit_code == 0, r.output
+    info = json.loads(r.stdout)
+    assert info["valid_samples"] == 1 and info["min"] == 3.0 and info["suggested"] is None
+    assert any("no valid cell" in w for w in info["warnings"])
