@@ -323,7 +323,7 @@ def _short_crs(wkt):
 # ---------------------------------------------------------------------------
 # mesh
 
-FORMATS = ("glb", "obj", "ply")
+FORMATS = ("glb", "gltf", "obj", "ply")  # heightmesh.writers.FORMATS (not imported: --help stays light)
 
 
 def _format_list(ctx, param, value):
@@ -340,7 +340,7 @@ def _format_list(ctx, param, value):
 @main.command("mesh", epilog=EXIT_HELP)
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("-o", "--output", "outputs", multiple=True, type=click.Path(dir_okay=False),
-              help="Output mesh (.glb, .obj, .ply); repeat for several formats.")
+              help="Output mesh (.glb, .gltf, .obj, .ply); repeat for several formats.")
 @click.option("--out-dir", type=click.Path(file_okay=False), default=None,
               help="Folder for outputs named from the input stems (several inputs).")
 @click.option("--format", "formats", default=None, callback=_format_list,

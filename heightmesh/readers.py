@@ -608,6 +608,9 @@ def read(path, *, band: int | None = None, encoding: str | None = None, z_scale:
         if "encoding" in res:
             meta["encoding"] = res["encoding"]
     rows, cols = raw.shape
+    if transform is not None and float(cell_size) != 1.0:
+        warn.append(f"--cell-size {float(cell_size):g} ignored: the raster is georeferenced, "
+                    "its transform gives the spacing")
     unmeshable = []
     if rows < 2 or cols < 2:
         unmeshable.append(f"too small to mesh: {rows}×{cols}; need at least 2×2")

@@ -29,6 +29,7 @@ __all__ = [
     "format_for_path",
     "write_mesh",
     "encode_glb",
+    "encode_gltf",
     "encode_ply",
     "encode_obj",
     "encode_mesh",
@@ -36,7 +37,7 @@ __all__ = [
     "atomic_write_bytes",
 ]
 
-FORMATS = ("glb", "obj", "ply")
+FORMATS = ("glb", "gltf", "obj", "ply")
 
 _UNSIGNED_SHORT = 5123
 _UNSIGNED_INT = 5125
@@ -166,9 +167,34 @@ def _pad4(data: bytes, fill: bytes) -> bytes:
 def encode_glb(positions, faces, *, normals=None, crs=None, generator="heightmesh",
                extras=None) -> bytes:
     """A binary glTF 2.0 file: one buffer, one mesh, one node (translated to the origin)."""
+    gltf, bin_chunk = _gltf_document(positions, faces, normals, crs, generator, extras)
+    json_chunk = _pad4(_dumps(gltf).encode("ascii"), b" ")
+    total = 12 + 8 + len(json_chunk) + 8 + len(bin_chunk)
+    return b"".join([
+        struct.pack("<III", _GLB_MAGIC, 2, total),
+        struct.pack("<II", len(json_chunk), _CHUNK_JSON), json_chunk,
+        struct.pack("<II", len(bin_chunk), _CHUNK_BIN), bin_chunk,
+    ])
+
+
+def encode_gltf(positions, faces, *, normals=None, crs=None, generator="heightmesh",
+                extras=None) -> bytes:
+    """The same glTF 2.0 document as :func:`encode_glb`, as JSON text with the buffer
+    embedded as a base64 data URI: one self-contained file (one Make target, one
+    atomic write) that text tools and viewers read, at 4/3 the size of the GLB."""
+    import base64
+
+    gltf, bin_chunk = _gltf_document(positions, faces, normals, crs, generator, extras)
+    gltf["buffers"][0]["uri"] = ("data:application/octet-stream;base64,"
+                                 + base64.b64encode(bin_chunk).decode("ascii"))
+    return (_dumps(gltf) + "\n").encode("ascii")
+
+
+def _gltf_document(positions, faces, normals, crs, generator, extras):
+    """(glTF JSON dict, binary buffer) shared by the .glb and .gltf encoders."""
     p, f, n = _check_mesh(positions, faces, normals)
     if len(f) == 0:
-        raise ValueError("a GLB needs at least one triangle (the mesh is empty)")
+        raise ValueError("a glTF mesh needs at least one triangle (the mesh is empty)")
     nv = len(p)
     if nv > 0xFFFFFFFE:
         raise ValueError(f"too many vertices for glTF indices: {nv}")
@@ -246,13 +272,7 @@ def encode_glb(positions, faces, *, normals=None, crs=None, generator="heightmes
         "bufferViews": views,
         "buffers": [{"byteLength": len(bin_chunk)}],
     }
-    json_chunk = _pad4(_dumps(gltf).encode("ascii"), b" ")
-    total = 12 + 8 + len(json_chunk) + 8 + len(bin_chunk)
-    return b"".join([
-        struct.pack("<III", _GLB_MAGIC, 2, total),
-        struct.pack("<II", len(json_chunk), _CHUNK_JSON), json_chunk,
-        struct.pack("<II", len(bin_chunk), _CHUNK_BIN), bin_chunk,
-    ])
+    return gltf, bin_chunk
 
 
 # --------------------------------------------------------------------------- PLY
@@ -432,6 +452,9 @@ def format_for_path(path, fmt=None) -> str:
 
 def encode_mesh(fmt, positions, faces, *, normals=None, ascii_ply=False, crs=None,
                 generator="heightmesh", extras=None) -> bytes:
+    if fmt == "gltf":
+        return encode_gltf(positions, faces, normals=normals, crs=crs, generator=generator,
+                           extras=extras)
     if fmt == "glb":
         return encode_glb(positions, faces, normals=normals, crs=crs, generator=generator,
                           extras=extras)

@@ -1,6 +1,6 @@
 #!/usr/bin/env node
-// Validate one .glb with the Khronos glTF-Validator and print its JSON report.
-// Usage: node tests/gltf_validate.js FILE.glb
+// Validate one .glb or .gltf with the Khronos glTF-Validator and print its JSON report.
+// Usage: node tests/gltf_validate.js FILE.glb|FILE.gltf
 // Degenerate triangles are raised to errors (severity 0), never hidden.
 // Exit: 0 when the report has no errors and no warnings, 1 otherwise, 2 on bad use.
 'use strict';
@@ -9,7 +9,7 @@ const fs = require('fs');
 const path = require('path');
 
 if (process.argv.length !== 3) {
-  process.stderr.write('usage: node gltf_validate.js FILE.glb\n');
+  process.stderr.write('usage: node gltf_validate.js FILE.glb|FILE.gltf\n');
   process.exit(2);
 }
 
@@ -33,7 +33,7 @@ try {
 validator
   .validateBytes(new Uint8Array(bytes), {
     uri: path.basename(file),
-    format: 'glb',
+    format: file.toLowerCase().endsWith('.gltf') ? 'gltf' : 'glb',
     maxIssues: 0,
     writeTimestamp: false,
     severityOverrides: { ACCESSOR_INDEX_TRIANGLE_DEGENERATE: 0 },

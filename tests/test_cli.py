@@ -445,3 +445,19 @@ def test_info_on_a_raster_with_no_valid_cell(tmp_path):
     info = json.loads(r.stdout)
     assert info["valid_samples"] == 1 and info["min"] == 3.0 and info["suggested"] is None
     assert any("no valid cell" in w for w in info["warnings"])
+
+
+def test_gltf_output_through_the_cli_and_eval(pgm, tmp_path):
+    out = tmp_path / "d"
+    r = run(["mesh", pgm, "--out-dir", out, "--format", "gltf,glb", "--max-error", "0.5", "-q"])
+    assert r.exit_code == 0, r.output
+    gltf_path, glb_path = out / "hill.gltf", out / "hill.glb"
+    assert gltf_path.read_bytes().startswith(b"{")
+    figures = []
+    for p in (gltf_path, glb_path):
+        e = run(["eval", pgm, p, "--max-error", "0.5", "--json"])
+        assert e.exit_code == 0, e.output
+        figures.append(json.loads(e.stdout))
+    for k in ("max_error", "rms_error", "triangles", "vertices", "coverage"):
+        assert figures[0][k] == figures[1][k], k
+    assert figures[0]["vertices_on_samples"] is True and figures[0]["coverage"] == 1.0

@@ -855,3 +855,16 @@ def test_shared_crater_pgm():
     assert f.shape == (459, 336)
     assert f.meta["maxval"] == 2478 and np.max(f.z) == 2478
     assert f.valid.all() and f.transform is None
+
+
+def test_cell_size_on_a_georeferenced_raster_warns(tmp_path):
+    from affine import Affine
+
+    arr = np.arange(12, dtype=np.float32).reshape(3, 4)
+    p = write_tif(tmp_path / "geo.tif", arr, transform=Affine(10, 0, 500000, 0, -10, 5000000),
+                  crs="EPSG:32633")
+    f = R.read(p, cell_size=30.0)
+    assert any("--cell-size 30 ignored" in w for w in f.warnings)
+    assert not any("cell-size" in w for w in R.read(p).warnings)
+    g = put(tmp_path, "plain.pgm", pgm_bytes([[1, 2], [3, 4]], 255))
+    assert not any("cell-size" in w for w in R.read(g, cell_size=30.0).warnings)

@@ -387,6 +387,34 @@ def test_gltf_validator_clean(tmp_path, nv, with_normals):
 
 
 @needs_validator
+@pytest.mark.parametrize("with_normals", [False, True])
+def test_gltf_text_file_is_valid_and_the_same_document(tmp_path, with_normals):
+    """.gltf: the GLB's document as JSON, the buffer a base64 data URI (one file)."""
+    p, faces, *_ = georef_mesh(40, 57)
+    nrm = vertex_normals(p, faces) if with_normals else None
+    glb, gltf_path = tmp_path / "m.glb", tmp_path / "m.gltf"
+    assert write_mesh(glb, p, faces, normals=nrm, crs=UTM33) == "glb"
+    assert write_mesh(gltf_path, p, faces, normals=nrm, crs=UTM33) == "gltf"
+    report = run_validator(gltf_path)
+    issues = report["issues"]
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]
+    assert report["info"]["totalTriangleCount"] == len(faces)
+    doc = json.loads(gltf_path.read_text(encoding="ascii"))
+    _, _, bin_chunk, from_glb = parse_glb(glb.read_bytes())
+    uri = doc["buffers"][0].pop("uri")
+    assert uri.startswith("data:application/octet-stream;base64,")
+    import base64
+
+    assert base64.b64decode(uri.split(",", 1)[1]) == bin_chunk
+    assert doc == from_glb
+    # trimesh reads it to the same world positions as the GLB
+    a, fa = trimesh_glb_world(glb)
+    b, fb = trimesh_glb_world(gltf_path)
+    np.testing.assert_array_equal(fa, fb)
+    np.testing.assert_array_equal(a, b)
+
+
+@needs_validator
 def test_gltf_validator_flags_degenerate_as_error(tmp_path):
     """The script keeps degenerate triangles an error, so the check has teeth."""
     p, faces = small_mesh()
