@@ -878,7 +878,7 @@ def section_region(ctx) -> str:
     ins, out = sel.summary["inside"], sel.summary["outside"]
     # the full mesh split the same way, for comparison
     from heightmesh.pipeline import _part_stats
-    fin, fout = _part_stats(full.mesh, crater, region), _part_stats(full.mesh, crater, ~region)
+    fin, fout = _part_stats(full.mesh, full.errors, region), _part_stats(full.mesh, full.errors, ~region)
     tbl = table(["run", "triangles", "inside: triangles", "inside: max err", "inside: rms",
                  "outside: triangles", "outside: max err", "outside: rms"],
                 [["whole raster, max 2 m", full.mesh.n_triangles, fin["triangles"], fin["max_error"],

@@ -386,7 +386,9 @@ def eval_summary(m: Measurement, field, mesh: LoadedMesh, *, dem: str,
     }
     if max_error is not None:
         out["max_error_bound"] = float(max_error)
-        out["bound_held"] = bool(out["max_error"] is not None and out["max_error"]
+        # a meshable sample with no mesh above it has no error to keep within the bound
+        covered = out.get("coverage") is None or out["coverage"] >= 1.0
+        out["bound_held"] = bool(covered and out["max_error"] is not None and out["max_error"]
                                  <= float(max_error) + bound_slack(field, max_error))
     return out
 
@@ -490,7 +492,9 @@ def run_case(dem: str, opts, read_kw: dict, region: str | None = None, *, job=No
     }
     bound = opts.max_error
     broken = bool(getattr(result, "capped", False))
-    if bound is not None and entry["max_error"] > float(bound) + bound_slack(field, bound):
+    # with --region the bound holds inside it (the contract), so that is what is judged
+    held_over = s["inside"]["max_error"] if "inside" in s else entry["max_error"]
+    if bound is not None and held_over > float(bound) + bound_slack(field, bound):
         broken = True  # judged as --check judges it
     return {"entry": entry, "bound_broken": broken,
             "capped": bool(getattr(result, "capped", False)), "faults": faults}

@@ -56,6 +56,16 @@ def plan_outputs(inputs, report, report_png, emit_levels):
     _needs_stem(report_png, "--report-png", several)
     _needs_stem(emit_levels, "--emit-levels", several)
 
+    if several and any(v and v != "-" for v in (report, report_png, emit_levels)):
+        # the files come from the stems: two inputs with one stem would share them
+        stems: dict[str, str] = {}
+        for inp in inputs:
+            stem = Path(inp).stem
+            if stem in stems and stems[stem] != inp:
+                raise click.UsageError(f"two inputs with the same stem {stem!r}: {stems[stem]} "
+                                       f"and {inp} (their {{stem}} files would collide)")
+            stems[stem] = inp
+
     def sub(inp):
         stem = Path(inp).stem
         return tuple(v.replace("{stem}", stem) if v else v for v in (report, report_png, emit_levels))
@@ -103,8 +113,17 @@ def plan_jobs(ctx, inputs, outputs, out_dir, formats, report, report_png, emit_l
 
 
 def _no_collisions(job: Job) -> None:
-    """Two outputs of one run on the same file would overwrite each other silently."""
+    """Two outputs of one run on the same file would overwrite each other silently.
+
+    Paths are compared as absolute paths, case-folded too (a case-insensitive file
+    system would merge them); a level-mesh pattern collides with any output it could
+    produce for some level number.
+    """
     import os
+    import re
+
+    def key(path):
+        return os.path.abspath(path).casefold()
 
     seen: dict[str, str] = {}
     named = [("-o", o) for o in job.outputs] + [("--report", job.report),
@@ -112,10 +131,17 @@ def _no_collisions(job: Job) -> None:
     for opt, path in named:
         if not path or path == "-":
             continue
-        key = os.path.normcase(os.path.abspath(path))
-        if key in seen:
-            raise click.UsageError(f"{seen[key]} and {opt} name the same file {path}")
-        seen[key] = opt
+        k = key(path)
+        if k in seen:
+            raise click.UsageError(f"{seen[k]} and {opt} name the same file {path}")
+        seen[k] = opt
+    if job.emit_levels:
+        head, _, tail = key(job.emit_levels).partition("{level}")
+        level_file = re.compile(re.escape(head) + r"\d+" + re.escape(tail.replace("{level}", "")))
+        for k, opt in seen.items():
+            if level_file.fullmatch(k):
+                raise click.UsageError(f"--emit-levels {job.emit_levels} can write the file "
+                                       f"{opt} names")
 
 
 def parameters(opts, kw) -> dict:
@@ -238,8 +264,10 @@ def mesh_job(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, reg
     if run_check:
         from .check import check_arrays, check_mesh
 
-        faults = check_mesh(result.mesh, _zs_field(result),
-                            max_error=opts.max_error if not result.capped else None)
+        # topology and coverage on the whole raster; the bound where it holds (the region)
+        faults = check_mesh(result.mesh, result.field,
+                            max_error=opts.max_error if not result.capped else None,
+                            bound_mask=result.region)
         faults += check_arrays(pos, faces)
     for out in job.outputs:
         write_mesh(out, pos, faces, normals=nrm, ascii_ply=ascii_ply, crs=frame.output_crs,
@@ -277,16 +305,6 @@ def mesh_job(job: Job, opts, *, normals, ascii_ply, run_check, read_kw, crs, reg
         _write_text(job.report, dumps_report(rep))
     job.result = rep
     return rep, result, faults
-
-
-def _zs_field(result):
-    from .field import HeightField
-    import numpy as np
-
-    z = result.field.z
-    if result.region is not None:
-        z = np.where(result.region, z, np.nan)
-    return HeightField(z=z, valid=np.isfinite(z))
 
 
 def _summary_line(job: Job) -> str:
@@ -335,6 +353,11 @@ def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
                         click.echo(f"heightmesh: warning: {w}", err=True)
             except CheckFailed as err:
                 job.error, job.code = str(err), 1
+                if not quiet and not several and isinstance(job.result, dict):
+                    # what the run found besides the failure (e.g. the domain's fewest triangles)
+                    for w in job.result["warnings"]:
+                        if w not in job.error:
+                            click.echo(f"heightmesh: warning: {w}", err=True)
             except HeightmeshError as err:
                 job.error, job.code = str(err), err.exit_code
             except MemoryError as err:

@@ -255,8 +255,11 @@ def _edge_w(tri, sub, s, R, C):
     return w0, w1, w2
 
 
-def brute_force_max_error(mesh, field) -> tuple[float, int, int]:
+def brute_force_max_error(mesh, field, samples=None) -> tuple[float, int, int]:
     """Max |interp - z| over valid covered samples, plain numpy barycentrics.
+
+    ``samples`` (bool (rows, cols)), optional: count only these samples (the
+    region a bound holds in); vertex heights still come from every valid sample.
 
     Returns (max_error, row, col); (0.0, -1, -1) when nothing is covered.
     Vertices must be in range and faces non-degenerate-or-skipped.
@@ -280,7 +283,7 @@ def brute_force_max_error(mesh, field) -> tuple[float, int, int]:
     rmax = np.maximum(np.maximum(R0, R1), R2)[keep]
     cmin = np.minimum(np.minimum(C0, C1), C2)[keep]
     cmax = np.maximum(np.maximum(C0, C1), C2)[keep]
-    zz = np.where(valid, z, np.nan)
+    zz = np.where(valid if samples is None else valid & np.asarray(samples, dtype=bool), z, np.nan)
     for sub_k, R, C in _boxes(rmin, cmin, rmax - rmin, cmax - cmin):
         sub = keep[sub_k]
         w0, w1, w2 = _edge_w(tri, sub, s, R, C)
@@ -402,7 +405,7 @@ def _cell_faults(verts, faces, A, valid_cells) -> list[str]:
 # the grid-mesh checker
 # --------------------------------------------------------------------------
 
-def check_mesh(mesh, field, max_error: float | None = None) -> list[str]:
+def check_mesh(mesh, field, max_error: float | None = None, bound_mask=None) -> list[str]:
     """Every fault of ``mesh`` as a triangulation of ``field``'s valid cells.
 
     Checks: vertices integer, in range and on valid samples with finite
@@ -412,7 +415,9 @@ def check_mesh(mesh, field, max_error: float | None = None) -> list[str]:
     edge traversed twice in the same direction; total signed area equal to
     the valid-cell area (exact integers); no triangle overlapping an invalid
     cell and every valid cell covered once at its centre; with ``max_error``,
-    the brute-force max error within max_error (+1e-9 relative slack).
+    the brute-force max error within max_error (+1e-9 relative slack), over
+    the samples of ``bound_mask`` when given (``--region``: the bound holds
+    inside), else over every valid sample.
     """
     faults: list[str] = []
     z = np.asarray(field.z, dtype=np.float64)
@@ -490,7 +495,7 @@ def check_mesh(mesh, field, max_error: float | None = None) -> list[str]:
     if vertices_ok and len(faces):
         faults += _cell_faults(verts, faces, A, vcells)
         if max_error is not None:
-            me, wr, wc = brute_force_max_error(mesh, field)
+            me, wr, wc = brute_force_max_error(mesh, field, bound_mask)
             finite = z[valid]
             zr = float(finite.max() - finite.min()) if finite.size else 0.0
             zmax = float(np.max(np.abs(finite))) if finite.size else 0.0

@@ -157,15 +157,16 @@ def regress_cmd(ctx, dems, baseline, update, tolerance, band, encoding, z_scale,
     """
     from .audit import (case_key, case_parameters, compare, format_table, load_baseline,
                         run_case, write_baseline)
-    from .batch import Job, job_parameters, plan_outputs
+    from .batch import Job, _no_collisions, job_parameters, plan_outputs
 
     opts = build_options(mesh_kw)
     try:
         opts.validate()
     except ValueError as err:
         raise click.UsageError(str(err))
-    if report == "-":
-        raise click.UsageError("regress prints its table on stdout: give --report a file")
+    if report == "-" and not quiet:
+        raise click.UsageError("regress prints its table on stdout: give --report a file, "
+                               "or add --quiet to have the report there instead")
     region = mesh_kw.get("region")
     read_kw = dict(band=band, encoding=encoding, z_scale=z_scale, cell_size=cell_size)
     # what each case writes besides its figures (the same options as `heightmesh mesh`)
@@ -178,6 +179,9 @@ def regress_cmd(ctx, dems, baseline, update, tolerance, band, encoding, z_scale,
                                             ascii_ply=ascii_ply, run_check=run_check,
                                             read_kw=read_kw, crs=crs, region=region,
                                             argv=argv))
+    if job_kw is not None:
+        for dem in dems:  # before any meshing
+            _no_collisions(Job(dem, [], *sub(dem)))
     base = load_baseline(baseline, missing_ok=update)  # malformed → exit 3 before meshing
     params = case_parameters(opts, read_kw, region)
 

@@ -46,8 +46,9 @@ STAGE_COLOURS = {
     "template": "#8c6bb1",
     "refine": "#4a90c2",
     "complete": "#e07b39",
+    "cap": "#7f7f7f",
 }
-STAGE_RANK = {"template": 0, "refine": 1, "complete": 2}
+STAGE_RANK = {"template": 0, "refine": 1, "complete": 2, "cap": 3}
 
 DPI = 100
 # mkstemp makes 0600 files; the picture gets the usual permissions. Read once, at
@@ -373,7 +374,7 @@ def _panel_levels(ax, levels: Sequence[dict] | None, bound: float | None,
                 ax.text(xi, t * 1.12, f"{int(t):,}", ha="center", va="bottom",
                         fontsize=7 if len(items) > 8 else 8, rotation=90 if len(items) > 8 else 0,
                         zorder=4)
-    short = {"template": "tmpl", "refine": "ref", "complete": "compl"}
+    short = {"template": "tmpl", "refine": "ref", "complete": "compl", "cap": "cap"}
     labels = []
     for l, s in zip(items, stages):
         lv = l.get("level")
@@ -398,7 +399,7 @@ def _panel_levels(ax, levels: Sequence[dict] | None, bound: float | None,
         top = 1.0
     ax2.set_ylim(0, top * 1.15)
     handles = [Patch(fc=STAGE_COLOURS[s], ec="#333333", label=f"triangles: {s}")
-               for s in ("template", "refine", "complete") if s in stages]
+               for s in ("template", "refine", "complete", "cap") if s in stages]
     handles += [Line2D([], [], color="#c0392b", marker="o", lw=1.8, label="max error")]
     if np.isfinite(rmse).any():
         handles += [Line2D([], [], color="#c0392b", marker=".", ls="--", lw=1.2, label="rms error")]

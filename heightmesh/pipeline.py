@@ -227,8 +227,10 @@ def mesh(
             ref.swap(opts.alpha, rounds=opts.rounds)
         ref.remove_flat_vertices(opts.delta_lambda)
         ref.swap(opts.alpha, rounds=1)
-        entry = record(m, "refine", t_level)
-        if opts.target_error is not None and entry["max_error"] <= opts.target_error:
+        record(m, "refine", t_level)
+        # the criterion is judged where it applies: inside the region, if one is given
+        # (the refiner's triangle errors count only those samples)
+        if opts.target_error is not None and ref.max_error() <= opts.target_error:
             break
 
     capped = False
@@ -240,20 +242,22 @@ def mesh(
         ref.complete(bound)
         ref.clean_up(bound, opts.alpha)
         record(0, "complete", t_level)
-    elif (opts.target_error is not None and levels[-1]["max_error"] > opts.target_error):
+    elif opts.target_error is not None and ref.max_error() > opts.target_error:
         warnings.append(
             f"--target-error {opts.target_error:g} not met: the finest level's mesh has max error "
-            f"{levels[-1]['max_error']:.6g} (the paper's criterion gives no guarantee; "
-            f"--max-error does)")
+            f"{ref.max_error():.6g}{' inside the region' if region is not None else ''} (the "
+            f"paper's criterion gives no guarantee; --max-error does)")
     if opts.max_triangles is not None and ref.triangles > opts.max_triangles:
         # the cap: take vertices out, the least harmful first, until it fits
         t_level = time.perf_counter()
         before = ref.triangles
         left = ref.reduce_to(opts.max_triangles)
-        entry = record(0, "cap", t_level)
+        record(0, "cap", t_level)
+        reached = ref.max_error()  # where the bound applies (inside the region, if any)
         what = (f"--max-triangles {opts.max_triangles}: reduced the mesh from {before:,} to "
-                f"{left:,} triangles, max error {entry['max_error']:.6g}")
-        if opts.max_error is not None and entry["max_error"] > bound:
+                f"{left:,} triangles, max error {reached:.6g}"
+                + (" inside the region" if region is not None else ""))
+        if opts.max_error is not None and reached > bound:
             capped = True
             warnings.append(f"{what}, above --max-error {bound:g}")
         else:
@@ -268,8 +272,8 @@ def mesh(
     emap = sample_errors(final, centred)
     summary = emap.summary()
     if region is not None:
-        summary["inside"] = _part_stats(final, centred, region)
-        summary["outside"] = _part_stats(final, centred, ~region)
+        summary["inside"] = _part_stats(final, emap, region)
+        summary["outside"] = _part_stats(final, emap, ~region)
     if original is not None:
         # the mesh carries de-noised heights; measure it against the input too
         both = emap.covered & original.valid
@@ -303,13 +307,15 @@ def _offset(field: HeightField) -> float:
     return float(np.floor(mid)) if np.isfinite(mid) and abs(mid) < 2.0 ** 52 else 0.0
 
 
-def _part_stats(gm: GridMesh, field: HeightField, part: np.ndarray) -> dict:
-    """Max/RMS error over the samples in `part` and the triangles whose centre lies there."""
-    from .evaluation import sample_errors
+def _part_stats(gm: GridMesh, emap, part: np.ndarray) -> dict:
+    """Max/RMS error over the samples in `part` and the triangles whose centre lies there.
 
-    zp = np.where(part, field.z, np.nan)
-    sub = HeightField(z=zp, valid=np.isfinite(zp))
-    s = sample_errors(gm, sub).summary()
+    The errors are the whole mesh's (``emap``, vertex heights from every sample), read
+    at the part's samples: a triangle across the part's edge counts at its samples inside.
+    """
+    e = emap.error[part & emap.meshed]
+    s = {"max_error": float(e.max()) if e.size else 0.0,
+         "rms_error": float(np.sqrt(np.mean(e * e))) if e.size else 0.0}
     r = gm.vertices[:, 0][gm.faces].mean(axis=1)
     c = gm.vertices[:, 1][gm.faces].mean(axis=1)
     inside = part[np.floor(r + 0.5).astype(int), np.floor(c + 0.5).astype(int)]

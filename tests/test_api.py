@@ -44,7 +44,7 @@ def test_readme_example(tmp_path):
     again = heightmesh.evaluate(result.mesh, field)
     assert again["max_error"] == result.summary["max_error"]
 
-    for suffix in ("glb", "ply", "obj"):
+    for suffix in ("glb", "gltf", "ply", "obj"):
         out = tmp_path / f"island.{suffix}"
         assert heightmesh.write(result, out) == suffix
         tm = trimesh.load(out, process=False, force="mesh")

@@ -461,3 +461,35 @@ def test_gltf_output_through_the_cli_and_eval(pgm, tmp_path):
     for k in ("max_error", "rms_error", "triangles", "vertices", "coverage"):
         assert figures[0][k] == figures[1][k], k
     assert figures[0]["vertices_on_samples"] is True and figures[0]["coverage"] == 1.0
+
+
+@pytest.mark.parametrize("others, pattern", [
+    (["-o", "{d}/g0.glb"], "{d}/g{{level}}.glb"),
+    (["--report-png", "{d}/rep1.glb"], "{d}/rep{{level}}.glb"),
+    (["--report", "{d}/L3.json"], "{d}/L{{level}}.json"),
+])
+def test_a_level_pattern_that_can_hit_another_output_is_refused(pgm, tmp_path, others, pattern):
+    d = tmp_path
+    pattern = pattern.format(d=d)
+    if pattern.endswith(".json"):
+        pattern = pattern[:-5] + ".ply"  # a mesh suffix, and it still cannot hit L3.json
+        expect = 0
+    else:
+        expect = 2
+    args = ["mesh", str(pgm), "--max-error", "1", "-o", str(d / "m.glb"), "--emit-levels", pattern]
+    args += [a.format(d=d) for a in others]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == expect, r.output
+    if expect == 2:
+        assert "can write the file" in r.output and not (d / "m.glb").exists()
+
+
+def test_capped_run_prints_its_other_warnings(tmp_path):
+    z = hill(40, 56)
+    z[10:20, 10:20] = np.nan  # a hole: the domain cannot go down to 2 triangles
+    src = write_tif(tmp_path / "holes.tif", z.astype("float32"), nodata=None)
+    r = CliRunner().invoke(main, ["mesh", str(src), "--max-error", "0.5", "--max-triangles", "2",
+                                  "-o", str(tmp_path / "m.ply")])
+    assert r.exit_code == 1
+    assert "is the fewest this domain allows" in r.output
+    assert "above --max-error" in r.output

@@ -416,3 +416,13 @@ def test_eval_gate_fails_a_mesh_that_does_not_cover_the_dem(dem, tmp_path):
     quiet = run("eval", p, obj, "--max-error", "1000", "-q", code=1)
     assert "covers" in quiet.stderr  # the failure is said even with --quiet
 
+
+
+def test_eval_json_bound_held_is_false_when_samples_are_uncovered(dem, tmp_path):
+    p, z = dem
+    rows, _ = z.shape
+    pts = [(0, 0), (1, 0), (0, 1), (1, 1)]
+    pos = [(c, rows - 1 - r, float(z[r, c])) for c, r in pts]
+    obj = write_obj(tmp_path / "corner.obj", pos, [(0, 2, 3), (0, 3, 1)])
+    res = run("eval", p, obj, "--max-error", "1000", "--json", code=1)
+    assert json.loads(res.stdout)["bound_held"] is False

@@ -26,3 +26,21 @@ def test_template_section_runs(tmp_path):
         assert (tmp_path / link.split(")")[0]).is_file(), link
     # docs/ itself is untouched
     assert not (tmp_path / "docs").exists()
+
+
+SHARED = REPO.parent / "shared"
+
+
+def test_selective_section_runs_on_crater_lake(tmp_path):
+    import pytest
+
+    if not (SHARED / "data" / "crater.pgm").exists():
+        pytest.skip("../shared/data/crater.pgm not here (users cloning the repo lack it)")
+    out = subprocess.run(
+        [sys.executable, str(REPO / "docs" / "experiments.py"), "--sections", "6",
+         "--shared", str(SHARED), "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    md = (tmp_path / "experiments.md").read_text(encoding="utf-8")
+    assert "## 6. Selective triangulation" in md
+    assert (tmp_path / "experiments" / "fig18_region.png").is_file()

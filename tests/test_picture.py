@@ -345,6 +345,7 @@ def test_hillshade_blank_at_nodata():
 
 def test_levels_ordered_coarsest_first():
     given = [
+        {"level": 0, "stage": "cap", "triangles": 300},
         {"level": 0, "stage": "complete", "triangles": 900},
         {"level": 2, "stage": "refine", "triangles": 100},
         {"level": 3, "stage": "refine", "triangles": 50},
@@ -353,4 +354,4 @@ def test_levels_ordered_coarsest_first():
     ]
     order = [(l["level"], l["stage"]) for l in picture._sorted_levels(given)]
     assert order == [(3, "template"), (3, "refine"), (2, "refine"), (1, "refine"),
-                     (0, "complete")]
+                     (0, "complete"), (0, "cap")]  # the --max-triangles reduction comes last

@@ -257,3 +257,23 @@ def test_regress_output_option_errors(tmp_path, dems):
     r = run("regress", dems[0], "--baseline", bl, *OPTS, "--emit-levels", tmp_path / "x.ply",
             code=2)
     assert "{level}" in r.output
+
+
+def test_regress_side_outputs_cannot_collide(tmp_path, dems):
+    bl = baseline_of(tmp_path, dems)
+    (tmp_path / "other").mkdir()
+    twin = write_pgm(tmp_path / "other" / "alpha.pgm", terrain(30, 36, 5))
+    r = run("regress", dems[0], twin, "--baseline", bl, *OPTS, "--report",
+            tmp_path / "{stem}.json", code=2)
+    assert "same stem" in r.output
+    r = run("regress", dems[0], "--baseline", bl, *OPTS, "--report", tmp_path / "x.json",
+            "--report-png", tmp_path / "x.json", code=2)
+    assert "name the same file" in r.output
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_regress_report_to_stdout_with_quiet(tmp_path, dems):
+    bl = baseline_of(tmp_path, dems)
+    r = run("regress", dems[0], "--baseline", bl, *OPTS, "--report", "-", "-q", code=0)
+    report = json.loads(r.stdout)
+    assert report["triangles"] == json.loads(bl.read_text())[f"{dems[0]}|max_error=6.0"]["triangles"]
