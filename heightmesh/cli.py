@@ -304,7 +304,11 @@ def info(input, as_json, band, encoding, z_scale, cell_size, crs, quiet, debug):
             click.echo(f"  suggested: --levels {s['levels']} --delta-d {s['delta_d']:.4g} "
                        f"--tau {s['tau']:.4g}")
         for w in out["warnings"]:
-            click.echo(f"  warning: {w}", err=True)
+            if not w.startswith("cannot be meshed"):
+                click.echo(f"  warning: {w}", err=True)
+    if "unmeshable" in field.meta:
+        # described above, but not a valid height field for meshing: exit 3 as the contract says
+        raise InputError(f"{input}: {field.meta['unmeshable']}")
 
 
 def _short_crs(wkt):

@@ -427,7 +427,9 @@ def test_info_describes_a_raster_that_cannot_be_meshed(tmp_path, text, why):
     p = tmp_path / "thin.pgm"
     p.write_text(text)
     r = run(["info", p, "--json"])
-    assert r.exit_code == 0, r.output
+    # described on stdout, and exit 3 (not a valid height field) with the reason on stderr
+    assert r.exit_code == 3, r.output
+    assert why in r.stderr
     info = json.loads(r.stdout)
     assert info["suggested"] is None
     assert any(why in w for w in info["warnings"])
@@ -441,7 +443,7 @@ def test_info_on_a_raster_with_no_valid_cell(tmp_path):
     z[0, 0] = 3.0
     p = write_tif(tmp_path / "sparse.tif", z, nodata=None)
     r = run(["info", p, "--json"])
-    assert r.exit_code == 0, r.output
+    assert r.exit_code == 3, r.output
     info = json.loads(r.stdout)
     assert info["valid_samples"] == 1 and info["min"] == 3.0 and info["suggested"] is None
     assert any("no valid cell" in w for w in info["warnings"])
