@@ -338,7 +338,7 @@ def world_positions(result: MeshResult, crs: str | None = None):
 
 def write(result: MeshResult, path, *, fmt: str | None = None, crs: str | None = None,
           normals: bool = False, ascii_ply: bool = False) -> str:
-    """Write ``result``'s mesh to ``path`` (.glb, .ply or .obj) atomically, as the CLI does.
+    """Write ``result``'s mesh to ``path`` (.glb, .gltf, .ply or .obj) atomically, as the CLI does.
 
     Positions follow the contract's coordinate rules (the same frame as
     ``heightmesh mesh``); returns the format written.
