@@ -70,7 +70,8 @@ class Refiner:
         total = 0
         while True:
             nt = self.triangles
-            self._ensure(nt + 16, 4 * nt + 16)
+            # a pass adds at most two triangles per triangle (a 1 -> 3 split) and one vertex
+            self._ensure(nt + 16, 2 * nt + 16)
             n = ops.split_pass(self.state, energy, dominant, float(scale), float(delta_d),
                                region_flat, float(err_gate), self.use_heap, self.stack)
             if n >= 0:

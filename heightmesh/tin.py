@@ -70,6 +70,13 @@ def grow(s: State, need_v: int = 0, need_t: int = 0) -> State:
     cap_v, cap_t = len(s.vr), len(s.talive)
     new_v = cap_v if s.cnt[NV] + need_v <= cap_v else max(2 * cap_v, int(s.cnt[NV] + need_v) + 16)
     new_t = cap_t if s.cnt[NT] + need_t <= cap_t else max(2 * cap_t, int(s.cnt[NT] + need_t) + 16)
+    # a vertex is a distinct sample and a triangulation of n points has under 2n
+    # triangles (slots are reused), so capacity never needs to pass those: callers
+    # reserve for the worst case, and doubling past these bounds cost up to 8x the
+    # memory the mesh used (measured: 16.8M triangle slots for 2.1M triangles)
+    n = s.vid.shape[0]
+    new_v = max(cap_v, min(new_v, max(n + 16, int(s.cnt[NV]) + 64)))
+    new_t = max(cap_t, min(new_t, max(2 * n + 1024, int(s.cnt[NT]) + 64)))
     if new_v == cap_v and new_t == cap_t:
         return s
 

@@ -250,3 +250,23 @@ def test_random_fields_complete_and_clean_up_within_bound(rows, cols, seed, boun
     assert ref.complete(bound)
     ref.clean_up(bound, alpha=0.5)
     assert_mesh_ok(ref.export(), field, max_error=bound)
+
+
+def test_state_capacity_stays_within_what_a_triangulation_can_use():
+    # vertices are distinct samples and a triangulation of n points has < 2n triangles:
+    # however much a caller reserves, capacity stops there (the doubling once reached 8x)
+    z = np.zeros((30, 40))
+    n = z.size
+    s = tin.new_state(z, 64, 128)
+    s = tin.grow(s, 10 * n, 40 * n)
+    assert len(s.vr) <= n + 64 and len(s.talive) <= 2 * n + 1024
+    assert len(s.vr) >= n and len(s.talive) >= 2 * n  # still room for the full grid mesh
+    # and a full-resolution mesh built through it is exact and complete
+    from heightmesh.field import HeightField
+    import heightmesh
+
+    rng = np.random.default_rng(3)
+    f = HeightField.from_array(rng.normal(0, 5, (30, 40)).round(2))
+    r = heightmesh.mesh(f, max_error=0.0)
+    assert r.mesh.n_triangles == 2 * 29 * 39 and r.summary["max_error"] == 0.0
+    assert_mesh_ok(r.mesh, f, max_error=0.0)
