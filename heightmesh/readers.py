@@ -15,8 +15,10 @@ Every problem with an input raises :class:`~heightmesh.errors.InputError` with O
 (``band < 1``, an unknown ``encoding`` name, a non-finite ``z_scale``) are programming or usage
 errors and raise a plain :class:`ValueError`; the CLI validates them before calling.
 
-Memory: meshing needs about :data:`BYTES_PER_SAMPLE` (64) bytes per raster sample (heights,
-mask, wavelet coefficients, per-level error arrays).  ``read`` compares ``rows × cols × 64``
+Memory: meshing needs at least :data:`BYTES_PER_SAMPLE` (112) bytes per raster sample (heights,
+mask, wavelet coefficients, per-level error arrays), measured at the loosest bound (fBm 2049²
+meshed to 2 triangles); the mesh adds to it: about 190 B per sample in all for fBm 4097² at a
+1 m bound, 560 for a full-resolution mesh.  ``read`` compares ``rows × cols × 112``
 with ``max_bytes`` (when given) and with the memory available (``/proc/meminfo`` MemAvailable,
 a cgroup v2 ``memory.max`` limit, or ``os.sysconf``) from the header, before any pixel is read.
 
@@ -56,8 +58,8 @@ __all__ = [
     "available_memory",
 ]
 
-#: Bytes meshing needs per raster sample (documented estimate used by the memory check).
-BYTES_PER_SAMPLE = 64
+#: Bytes meshing needs per raster sample at the least (measured; the memory check's floor).
+BYTES_PER_SAMPLE = 112
 
 ENCODINGS = ("terrain-rgb", "terrarium")
 
@@ -571,8 +573,8 @@ def read(path, *, band: int | None = None, encoding: str | None = None, z_scale:
     - heights = samples × ``z_scale``; invalid samples (nodata, mask, NaN, alpha 0) are NaN
       and False in ``valid``.
     - ``cell_size`` is stored in the field (used for rasters without georeferencing).
-    - memory: meshing is estimated at ``BYTES_PER_SAMPLE`` = 64 bytes per sample; from the
-      header, before any pixel is read, ``rows × cols × 64`` must fit in ``max_bytes`` (when
+    - memory: meshing needs at least ``BYTES_PER_SAMPLE`` = 112 bytes per sample; from the
+      header, before any pixel is read, ``rows × cols × 112`` must fit in ``max_bytes`` (when
       given) and in the available memory, else InputError "needs about X GiB, Y GiB available".
     - ``meshable=False`` (``heightmesh info``): a raster smaller than 2×2 or with no 2×2
       block of valid samples is returned with a warning saying why it cannot be meshed,

@@ -235,10 +235,11 @@ def test_pgm_memory_checked_from_header(tmp_path):
     p = put(tmp_path, "big.pgm", b"P5 100000 100000 255\n\0\0\0\0")
     msg = expect_input_error(p, contains=("too large to mesh", "GiB"))
     assert "available" in msg or "limit" in msg
-    # max_bytes: 4 samples × 64 = 256 bytes needed
+    # max_bytes: 4 samples × BYTES_PER_SAMPLE bytes needed
+    need = 4 * R.BYTES_PER_SAMPLE
     p = put(tmp_path, "small.pgm", pgm_bytes([[1, 2], [3, 4]], 255))
-    assert R.read(p, max_bytes=256).shape == (2, 2)
-    msg = expect_input_error(p, max_bytes=255, contains=("too large to mesh", "GiB", "limit"))
+    assert R.read(p, max_bytes=need).shape == (2, 2)
+    msg = expect_input_error(p, max_bytes=need - 1, contains=("too large to mesh", "GiB", "limit"))
 
 
 def test_memory_check_uses_available_memory(tmp_path, monkeypatch):
