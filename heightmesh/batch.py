@@ -349,15 +349,8 @@ def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
                         read_kw=read_kw, crs=crs, region=region, params=params)
                 if not quiet and not several:
                     click.echo(_summary_line(job), err=True)
-                    for w in job.result["warnings"]:
-                        click.echo(f"heightmesh: warning: {w}", err=True)
             except CheckFailed as err:
                 job.error, job.code = str(err), 1
-                if not quiet and not several and isinstance(job.result, dict):
-                    # what the run found besides the failure (e.g. the domain's fewest triangles)
-                    for w in job.result["warnings"]:
-                        if w not in job.error:
-                            click.echo(f"heightmesh: warning: {w}", err=True)
             except HeightmeshError as err:
                 job.error, job.code = str(err), err.exit_code
             except MemoryError as err:
@@ -371,6 +364,12 @@ def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
                     traceback.print_exc()
                 job.error = f"{job.input}: internal error: {type(err).__name__}: {err}"
                 job.code = 5
+            if not quiet and not several and isinstance(job.result, dict):
+                # also when a check failed: what the run found besides (e.g. the domain's
+                # fewest triangles); the failure itself is the error line below
+                for w in job.result["warnings"]:
+                    if not job.error or w not in job.error:
+                        click.echo(f"heightmesh: warning: {w}", err=True)
             if job.error:
                 failed += 1
                 last_code = job.code

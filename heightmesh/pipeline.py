@@ -242,10 +242,10 @@ def mesh(
         ref.complete(bound)
         ref.clean_up(bound, opts.alpha)
         record(0, "complete", t_level)
-    elif opts.target_error is not None and ref.max_error() > opts.target_error:
+    elif opts.target_error is not None and (reached := ref.max_error()) > opts.target_error:
         warnings.append(
             f"--target-error {opts.target_error:g} not met: the finest level's mesh has max error "
-            f"{ref.max_error():.6g}{' inside the region' if region is not None else ''} (the "
+            f"{reached:.6g}{' inside the region' if region is not None else ''} (the "
             f"paper's criterion gives no guarantee; --max-error does)")
     if opts.max_triangles is not None and ref.triangles > opts.max_triangles:
         # the cap: take vertices out, the least harmful first, until it fits
