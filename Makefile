@@ -55,8 +55,10 @@ bench: $(VENV)/.bench
 experiments: venv
 	$(PY) docs/experiments.py --shared $(SHARED)
 
-# numba caches compiled kernels per module; a kernel that inlines another
-# module's function is not recompiled when only that other module changes
+# compiled kernels live in a per-user folder named for the version and a hash of
+# the kernel sources (heightmesh/jit.py), so a stale kernel is never loaded;
+# clean drops them (and the in-tree caches of older builds)
 clean:
 	rm -rf out bench/out .pytest_cache
 	find heightmesh -name '*.nbi' -delete -o -name '*.nbc' -delete
+	rm -rf "$${NUMBA_CACHE_DIR:-$${XDG_CACHE_HOME:-$$HOME/.cache}/heightmesh}"/heightmesh-*

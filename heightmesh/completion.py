@@ -1,49 +1,182 @@
 """The error-driven completion behind ``--max-error`` (ours, not the paper's).
 
-After the finest level, the worst sample of the worst triangle is inserted
-(legalised Delaunay) until every sample is within the bound, so the bound is a
-guarantee (``docs/method.md``, "Completion").
+After the finest level, the worst sample of the worst triangle is inserted and
+legalised Delaunay until every sample is within the bound, so the bound is a
+guarantee. The loop is hmm's: new triangles wait in a list and only those that
+survive the flips are scanned and queued (docs/method.md, "Completion").
 """
 from __future__ import annotations
 
-from numba import njit
+import numpy as np
+from .jit import helper, kernel
 
-from .halfedge import NHEAP, NT, NV, compute_all_errors, hremove, insert_sample
+from .geometry import incircle
+from .halfedge import (
+    NFREE, NHEAP, NT, NV, TA, TWORST, VC, VR, add_vertex, convex, flip, heap_push,
+    heap_remove, kill_tri, locate, org, prv, set_error, split_edge, split_triangle, twin,
+)
+
+# what a completion run ends with
+DONE, GROW = 0, 1
+PENDING = -2  # hpos of a triangle made since the last flush
+STACK = 4096
 
 
-@njit(cache=True)
-def completion_pass(s, bound, stack):
-    """Insert worst samples until every triangle is within bound.
+@helper
+def _drop(terr, heap, hpos, cnt, t):
+    """Take triangle t out of the queue (or out of the pending list) before it dies."""
+    if hpos[t] >= 0:
+        heap_remove(terr, heap, hpos, cnt, t)
+    hpos[t] = -1
 
-    Returns 0 when done, 2 when the arrays need to grow (call again after growing).
-    """
-    cap_t = s.talive.shape[0]
-    cap_v = s.vr.shape[0]
-    while s.cnt[NHEAP] > 0:
-        t = s.heap[0]
-        if s.terr[t] <= bound:
-            return 0
-        if s.cnt[NT] + 8 >= cap_t or s.cnt[NV] + 2 >= cap_v:
-            return 2
-        p = insert_sample(s, t, s.tworst[t], True, True, stack)
-        if p < 0:
-            # cannot happen for a valid state; drop the triangle from the queue
-            hremove(s.terr, s.tworst, s.heap, s.hpos, s.cnt, NHEAP, t)
-    return 0
+
+@helper
+def _pend(hpos, pend, npend, t):
+    if hpos[t] != PENDING:
+        hpos[t] = PENDING
+        pend[npend] = t
+        npend += 1
+    return npend
+
+
+@helper
+def _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack, e0):
+    """Lawson flips from half-edge e0 until every touched edge is locally Delaunay."""
+    n = 1
+    stack[0] = e0
+    while n > 0:
+        n -= 1
+        e = stack[n]
+        f = twin(TI, e)
+        if f < 0 or TI[e >> 2, TA] < 0:
+            continue
+        a = org(TI, e)
+        b = org(TI, e + 1 if (e & 3) != 2 else e - 2)
+        c = org(TI, prv(e))
+        d = org(TI, prv(f))
+        if incircle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC],
+                    VI[d, VR], VI[d, VC]) <= 0.0:
+            continue
+        if not convex(TI, VI, e):
+            continue
+        _drop(terr, heap, hpos, cnt, e >> 2)
+        _drop(terr, heap, hpos, cnt, f >> 2)
+        g = flip(TI, VI, free, cnt, e)
+        t1 = g >> 2
+        t2 = twin(TI, g) >> 2
+        npend = _pend(hpos, pend, npend, t1)
+        npend = _pend(hpos, pend, npend, t2)
+        if n + 2 <= stack.shape[0]:
+            stack[n] = 4 * t1 + 1  # a->d
+            stack[n + 1] = 4 * t2  # d->b
+            n += 2
+    return npend
+
+
+@kernel
+def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, heap, hpos, fixed, bound):
+    """Insert worst samples until every triangle is within ``bound``: DONE, or
+    GROW when the arrays need room (call again after growing them)."""
+    cap_t = TI.shape[0]
+    cap_v = VI.shape[0]
+    pend = np.empty(4 * STACK, np.int32)
+    stack = np.empty(STACK, np.int32)
+    while cnt[NHEAP] > 0:
+        t = heap[0]
+        if terr[t] <= bound:
+            return DONE
+        if cap_t - cnt[NT] + cnt[NFREE] < 8 or cnt[NV] + 2 >= cap_v:
+            return GROW
+        p = TI[t, TWORST]
+        r = p // ncols
+        c = p - r * ncols
+        k, on = locate(TI, VI, t, r, c)
+        if on < 0 or on > 1 or vid[p] >= 0:
+            heap_remove(terr, heap, hpos, cnt, t)  # cannot happen in a valid state
+            continue
+        e = 4 * t + k
+        if on == 1 and fixed[org(TI, e)] and fixed[org(TI, e + 1 if k != 2 else e - 2)]:
+            # an edge between two fixed vertices stays whole; a border within the
+            # bound never asks for it (docs/method.md, "Fixed vertices")
+            heap_remove(terr, heap, hpos, cnt, t)
+            continue
+        v = add_vertex(VI, vid, cnt, ncols, r, c)
+        npend = 0
+        if on == 0:
+            _drop(terr, heap, hpos, cnt, t)
+            t0, t1, t2 = split_triangle(TI, VI, free, cnt, t, v)
+            npend = _pend(hpos, pend, npend, t0)
+            npend = _pend(hpos, pend, npend, t1)
+            npend = _pend(hpos, pend, npend, t2)
+            npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack, 4 * t0)
+            npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack, 4 * t1)
+            npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack, 4 * t2)
+        else:
+            f = twin(TI, e)
+            _drop(terr, heap, hpos, cnt, t)
+            if f >= 0:
+                _drop(terr, heap, hpos, cnt, f >> 2)
+            t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, e, v)
+            npend = _pend(hpos, pend, npend, t0)
+            npend = _pend(hpos, pend, npend, t1)
+            if t2 >= 0:
+                npend = _pend(hpos, pend, npend, t2)
+                npend = _pend(hpos, pend, npend, t3)
+            npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack,
+                              4 * t0 + 2)
+            npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack,
+                              4 * t1 + 1)
+            if t2 >= 0:
+                npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack,
+                                  4 * t2 + 2)
+                npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack,
+                                  4 * t3 + 1)
+        # flush: scan the survivors, queue those above the bound
+        for i in range(npend):
+            u = pend[i]
+            if hpos[u] != PENDING:
+                continue
+            hpos[u] = -1
+            if TI[u, TA] < 0:
+                continue
+            set_error(z, zs, ncols, delta, TI, terr, VI, u, bound)
+            if terr[u] > bound:
+                heap_push(terr, heap, hpos, cnt, u)
+    return DONE
+
+
+@kernel
+def _queue(TI, terr, cnt, heap, hpos, bound):
+    """The completion's queue: every live triangle above the bound."""
+    cnt[NHEAP] = 0
+    for t in range(cnt[NT]):
+        hpos[t] = -1
+        if TI[t, TA] >= 0 and terr[t] > bound:
+            heap_push(terr, heap, hpos, cnt, t)
 
 
 def complete(hm, bound: float) -> None:
-    """Insert worst samples into ``hm`` until every sample is within ``bound``."""
-    s = hm.state
-    if not hm.use_heap:
-        # (re)build the queue over all live triangles
-        s.hpos[:] = -1
-        s.cnt[NHEAP] = 0
-        compute_all_errors(s, True)
-        hm.use_heap = True
+    """Insert worst samples into ``hm`` until every sample is within ``bound``.
+
+    The cached errors must be exact against ``bound`` (``hm.bound``); the
+    queue lives only as long as this call.
+    """
+    bound = float(bound)
+    if bound != hm.bound:
+        hm.rescan(bound)
+    heap = np.zeros(len(hm.TI), np.int32)
+    hpos = np.full(len(hm.TI), -1, np.int32)
+    _queue(hm.TI, hm.terr, hm.cnt, heap, hpos, bound)
     while True:
-        rc = completion_pass(hm.state, float(bound), hm.stack)
-        if rc == 2:
-            hm.ensure(len(hm.state.vr), len(hm.state.talive))
-            continue
-        return
+        rc = _complete(*hm.mesh_args(), heap, hpos, hm.fixed, bound)
+        if rc != GROW:
+            return
+        hm.ensure(64, len(hm.TI) // 2)
+        heap = _grown(heap, len(hm.TI), 0)
+        hpos = _grown(hpos, len(hm.TI), -1)
+
+
+def _grown(a, n, fill):
+    out = np.full(n, fill, a.dtype)
+    out[: len(a)] = a
+    return out

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
+from .jit import helper, kernel
 
 __all__ = [
     "ErrorMap",
@@ -48,7 +48,7 @@ __all__ = [
 # numba kernels (integer vertices)
 # --------------------------------------------------------------------------
 
-@njit(cache=True, inline="always")
+@helper(inline="always")
 def _edge_interp(za, zb, ra, ca, rb, cb, r, c):
     """Height at integer sample (r, c) on segment a-b, canonical in (a, b) order."""
     # order endpoints lexicographically so both triangles sharing the edge agree
@@ -62,7 +62,7 @@ def _edge_interp(za, zb, ra, ca, rb, cb, r, c):
     return za + (zb - za) * (num / den)
 
 
-@njit(cache=True, inline="always")
+@helper(inline="always")
 def _interp(z0, z1, z2, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r, c):
     """Linear interpolation at (r, c) given non-negative integer weights."""
     if w0 == 0:
@@ -81,7 +81,7 @@ def _interp(z0, z1, z2, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r, c):
     return z0 + (w1 * (z1 - z0) + w2 * (z2 - z0)) / area
 
 
-@njit(cache=True, inline="always")
+@helper(inline="always")
 def _span(alpha, beta, lo, hi):
     """Narrow [lo, hi] to the integer c with alpha*c + beta >= 0."""
     if alpha > 0:
@@ -100,12 +100,12 @@ def _span(alpha, beta, lo, hi):
     return lo, hi
 
 
-@njit(cache=True, inline="always")
+@helper(inline="always")
 def _less(ra, ca, rb, cb):
     return ra < rb or (ra == rb and ca < cb)
 
 
-@njit(cache=True, inline="always")
+@helper(inline="always")
 def _sort3(r0, c0, z0, r1, c1, z1, r2, c2, z2):
     """The three vertices in (row, col) order, so results do not depend on
     which vertex a face lists first."""
@@ -118,7 +118,7 @@ def _sort3(r0, c0, z0, r1, c1, z1, r2, c2, z2):
     return r0, c0, z0, r1, c1, z1, r2, c2, z2
 
 
-@njit(cache=True)
+@helper
 def _setup(r0, c0, r1, c1, r2, c2):
     # E(a, b, p) = (rb - ra) * (pc - ca) - (cb - ca) * (pr - ra)
     area = (r1 - r0) * (c2 - c0) - (c1 - c0) * (r2 - r0)
@@ -129,7 +129,7 @@ def _setup(r0, c0, r1, c1, r2, c2):
     return area, s
 
 
-@njit(cache=True)
+@kernel
 def tri_max_error_kernel(z, r0, c0, r1, c1, r2, c2):
     """Max vertical error of one triangle over the grid samples it covers.
 
@@ -193,7 +193,7 @@ def tri_max_error_kernel(z, r0, c0, r1, c1, r2, c2):
     return best, br, bc
 
 
-@njit(cache=True, inline="always")
+@helper(inline="always")
 def _zat(z, r, c):
     rows, cols = z.shape
     if r < 0 or c < 0 or r >= rows or c >= cols:
@@ -201,7 +201,7 @@ def _zat(z, r, c):
     return z[r, c]
 
 
-@njit(cache=True)
+@kernel
 def _tri_max_errors(z, verts, faces):
     m = faces.shape[0]
     err = np.zeros(m, dtype=np.float64)
@@ -220,7 +220,7 @@ def _tri_max_errors(z, verts, faces):
     return err, ar, ac
 
 
-@njit(cache=True)
+@kernel
 def _rasterise(z, verts, faces, interp, covered):
     """Fill interp/covered for every sample covered by a non-degenerate face."""
     rows, cols = z.shape
@@ -268,7 +268,7 @@ def _rasterise(z, verts, faces, interp, covered):
 # numba kernel (float vertices, foreign meshes)
 # --------------------------------------------------------------------------
 
-@njit(cache=True)
+@kernel
 def _rasterise_float(cr, h, faces, rows, cols, tol, interp, covered):
     for t in range(faces.shape[0]):
         i0 = faces[t, 0]
@@ -307,7 +307,7 @@ def _rasterise_float(cr, h, faces, rows, cols, tol, interp, covered):
                         covered[r, c] = True
 
 
-@njit(cache=True)
+@kernel
 def _summary_kernel(interp, covered, z, valid):
     """One pass over the grid: error statistics and sample counts.
 

@@ -189,12 +189,13 @@ class _LevelLog:
 
 
 def _counted_samples(field: HeightField, region: np.ndarray | None):
-    """(heights whose error counts, NaN elsewhere; region as a flat uint8 mask)."""
-    zs = field.z.copy()
+    """(heights whose error counts, NaN elsewhere, or None for all of them; region as
+    a flat uint8 mask)."""
     if region is None:
-        return zs, np.ones(field.z.size, np.uint8)
+        return None, np.ones(field.z.size, np.uint8)
     if region.shape != field.z.shape:
         raise ValueError(f"region mask has shape {region.shape}, raster has {field.z.shape}")
+    zs = field.z.copy()
     zs[~region] = np.nan
     return zs, region.ravel().astype(np.uint8)
 
@@ -205,8 +206,10 @@ def _initial_mesh(prep: Analysed, opts: MeshOptions, zs: np.ndarray, pixel: tupl
     from .halfedge import HalfEdgeMesh
 
     tmesh, _info = templates.template_mesh(prep.centred, prep.wavelets, tau=opts.tau)
-    z = prep.centred.z
-    hm = HalfEdgeMesh(np.where(prep.centred.valid, z, np.nan), zs, sx=pixel[0], sy=pixel[1])
+    # the triangle errors are kept exact against the run's error criterion
+    bound = opts.max_error if opts.max_error is not None else opts.target_error
+    hm = HalfEdgeMesh(prep.centred.z, zs, sx=pixel[0], sy=pixel[1], bound=bound,
+                      cap_v=2 * len(tmesh.vertices) + 64, cap_t=2 * len(tmesh.faces) + 64)
     hm.load(tmesh)
     return hm
 

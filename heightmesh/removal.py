@@ -3,30 +3,48 @@ the hole re-triangulation it shares with the clean-up.
 
 A vertex goes where the two smaller eigenvalues of R(v) = (1/k) Σ n nᵀ over its
 triangles are below δλ (the surface is flat around it); its hole is filled
-constrained-Delaunay. :func:`remove_vertex` and :func:`triangulate_hole` also
-fill the holes of the bound-keeping clean-up (:mod:`heightmesh.cleanup`).
+constrained-Delaunay. :func:`remove_vertex` also fills the holes of the
+bound-keeping clean-up (:mod:`heightmesh.cleanup`). docs/method.md §3.
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
+from .jit import helper, kernel
+
+from .geometry import incircle, min_angle, orient, scan
 from .halfedge import (
-    MAXPOLY, NVLIVE, NV, find_halfedge, flip, incircle, kill_tri, link, make_tri, min_angle,
-    nxt, orient, quad_convex, quad_vertices, removable_star, scan_triangle, scan_triangle_limit,
-    star, update_error,
+    MAXPOLY, NV, NVLIVE, TA, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
+    link, make_tri, nxt, org, quad, removable_star, set_error, star, twin,
 )
 
 INF = np.inf
+# how a hole is filled
+MIN_ERROR = 0  # smallest maximum error (what a removal costs)
+DELAUNAY = 1  # largest smallest angle, then constrained Delaunay flips (the paper's removal)
+REGULAR = 2  # largest smallest angle among triangles within the bound (the clean-up)
 
 
-@njit(cache=True)
-def _tri_ok(vr, vc, ring, k, i, j, l):
+@njit
+def new_scratch():
+    """Work arrays of one hole filler, for holes of up to MAXPOLY sides:
+    (ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs)."""
+    return (np.empty(MAXPOLY, np.int64), np.empty(MAXPOLY, np.int64),
+            np.empty((MAXPOLY, MAXPOLY), np.float64), np.empty((MAXPOLY, MAXPOLY), np.int64),
+            np.empty((MAXPOLY, MAXPOLY), np.float64), np.empty((MAXPOLY, MAXPOLY), np.int64),
+            np.empty((MAXPOLY, 3), np.int64), np.empty((MAXPOLY, MAXPOLY), np.int64),
+            np.empty((3, MAXPOLY), np.int64), np.empty((2, 2 * MAXPOLY), np.int64))
+
+
+@helper
+def _tri_ok(VI, ring, k, i, j, l):
     """Triangle (ring[i], ring[j], ring[l]) strictly CCW and free of other ring vertices."""
     a = ring[i]
     b = ring[j]
     c = ring[l]
-    if orient(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c]) <= 0:
+    ra, ca, rb, cb, rc, cc = VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC]
+    if orient(ra, ca, rb, cb, rc, cc) <= 0:
         return False
     for q in range(k):
         if q == i or q == j or q == l:
@@ -34,78 +52,141 @@ def _tri_ok(vr, vc, ring, k, i, j, l):
         w = ring[q]
         if w == a or w == b or w == c:
             continue
-        if (orient(vr[a], vc[a], vr[b], vc[b], vr[w], vc[w]) >= 0
-                and orient(vr[b], vc[b], vr[c], vc[c], vr[w], vc[w]) >= 0
-                and orient(vr[c], vc[c], vr[a], vc[a], vr[w], vc[w]) >= 0):
+        rw = VI[w, VR]
+        cw = VI[w, VC]
+        if (orient(ra, ca, rb, cb, rw, cw) >= 0 and orient(rb, cb, rc, cc, rw, cw) >= 0
+                and orient(rc, cc, ra, ca, rw, cw) >= 0):
             return False
     return True
 
 
-@njit(cache=True)
-def triangulate_hole(s, ring, k, mode, sx, sy, cost, choice, limit=np.inf):
+@njit
+def new_cache(bits):
+    """A direct-mapped cache of triangle scans within a bound, keyed by the three
+    vertex ids (a triangle's error never changes while its vertices live, and
+    vertex ids are never reused). bits = 0 turns it off."""
+    n = 1 << bits if bits > 0 else 0
+    return (np.full(n, -1, np.int64), np.full(n, -1, np.int64), np.zeros(n, np.float64),
+            np.zeros(n, np.int64))
+
+
+@helper
+def cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit):
+    """:func:`~heightmesh.geometry.scan` of triangle (a, b, c) stopping at ``limit``,
+    through ``cache`` (every call with one cache must pass the same ``limit``)."""
+    ck, cc, cerr, cw = cache
+    n = ck.shape[0]
+    if n == 0:
+        return scan(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                    VI[c, VC], hbound, limit)
+    x, y, w = a, b, c
+    if x > y:
+        x, y = y, x
+    if y > w:
+        y, w = w, y
+        if x > y:
+            x, y = y, x
+    k1 = (np.int64(x) << 32) | np.int64(y)
+    h = (np.uint64(k1) * np.uint64(0x9E3779B97F4A7C15)
+         + np.uint64(w) * np.uint64(0xC2B2AE3D27D4EB4F)) >> np.uint64(40)
+    i = np.int64(h) & (n - 1)
+    if ck[i] == k1 and cc[i] == w:
+        return cerr[i], cw[i]
+    ev, wv = scan(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                  VI[c, VC], hbound, limit)
+    ck[i] = k1
+    cc[i] = w
+    cerr[i] = ev
+    cw[i] = wv
+    return ev, wv
+
+
+@helper
+def _probe_fails(z, ncols, VI, a, b, c, pr, pc, pz, limit):
+    """True when sample (pr, pc) with height pz lies in triangle (a, b, c) and is
+    surely more than ``limit`` off it: the triangle cannot be used."""
+    ra, ca, rb, cb, rc, cc = VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC]
+    wa = orient(rb, cb, rc, cc, pr, pc)
+    wb = orient(rc, cc, ra, ca, pr, pc)
+    wc = orient(ra, ca, rb, cb, pr, pc)
+    if wa < 0 or wb < 0 or wc < 0:
+        return False
+    zi = (wa * z[ra * ncols + ca] + wb * z[rb * ncols + cb] + wc * z[rc * ncols + cc]) / (wa + wb + wc)
+    return abs(zi - pz) > limit
+
+
+@helper
+def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choice, terr_t,
+                     worst_t, limit, hbound, cache, pr, pc, pz):
     """Best triangulation of the polygon ring[0..k-1] (CCW) by dynamic programming.
 
-    mode 0: minimise the maximum vertical error (the cost of a removal);
-    mode 1: maximise the minimum angle (the criterion constrained Delaunay
-    optimises; the result is then made locally Delaunay by flips);
-    mode 2: maximise the minimum angle among triangles within ``limit``
-    (bound-keeping removal: the most regular hole that keeps the bound).
-    Returns the optimal max cost (inf if no valid triangulation). In modes 0
-    and 2 a triangle above ``limit`` is never used (and its scan stops early).
+    ``mode`` is MIN_ERROR, DELAUNAY or REGULAR (see the constants). In MIN_ERROR
+    and REGULAR a triangle above ``limit`` is never used (its scan stops early);
+    the errors of the chosen triangles are left in ``terr_t``/``worst_t`` at
+    [i, j] for the triangle on ring edge i-j (not in DELAUNAY). A sample
+    (pr, pc) of height pz (the removed vertex's; pr < 0 for none) is tried
+    first in every candidate triangle. Returns the optimal max cost (inf if no
+    valid triangulation).
     """
-    vr = s.vr
-    vc = s.vc
     for i in range(k):
         for j in range(k):
             cost[i, j] = INF
             choice[i, j] = -1
     for i in range(k - 1):
         cost[i, i + 1] = -INF
+    probe = pr >= 0 and pz == pz and mode != DELAUNAY
+    plimit = limit + delta
     for gap in range(2, k):
         for i in range(0, k - gap):
             j = i + gap
             best = INF
             bl = -1
+            be = 0.0
+            bw = -1
             for l in range(i + 1, j):
                 sub = max(cost[i, l], cost[l, j])
                 if sub >= best:
                     continue
-                if not _tri_ok(vr, vc, ring, k, i, l, j):
+                if not _tri_ok(VI, ring, k, i, l, j):
                     continue
                 a = ring[i]
                 b = ring[l]
                 c = ring[j]
-                if mode == 0:
-                    tc, w = scan_triangle_limit(s.z, s.zs, s.ncols, vr[a], vc[a], vr[b], vc[b],
-                                                vr[c], vc[c], limit)
-                    if tc > limit:
+                ev = 0.0
+                w = -1
+                if mode != DELAUNAY:
+                    if probe and _probe_fails(z, ncols, VI, a, b, c, pr, pc, pz, plimit):
                         continue
-                elif mode == 2:
-                    tc, w = scan_triangle_limit(s.z, s.zs, s.ncols, vr[a], vc[a], vr[b], vc[b],
-                                                vr[c], vc[c], limit)
-                    if tc > limit:
+                    ev, w = cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit)
+                    if ev > limit:
                         continue
-                    tc = -min_angle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], sx, sy)
+                if mode == MIN_ERROR:
+                    tc = ev
                 else:
-                    tc = -min_angle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], sx, sy)
+                    tc = -min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                                    VI[c, VC], sx, sy)
                 m = max(sub, tc)
                 if m < best:
                     best = m
                     bl = l
+                    be = ev
+                    bw = w
             cost[i, j] = best
             choice[i, j] = bl
+            terr_t[i, j] = be
+            worst_t[i, j] = bw
     return cost[0, k - 1]
 
 
-@njit(cache=True)
-def _emit(choice, i, j, out, n):
-    # iterative traversal of the DP choice table
-    stack_i = np.empty(64, np.int64)
-    stack_j = np.empty(64, np.int64)
-    sp = 0
-    stack_i[sp] = i
-    stack_j[sp] = j
-    sp += 1
+@helper
+def _emit(choice, k, out, work):
+    """The triangles (i, l, j) of the DP's choice, as ring indices; returns their number."""
+    stack_i = work[0]
+    stack_j = work[1]
+    n = 0
+    sp = 1
+    stack_i[0] = 0
+    stack_j[0] = k - 1
     while sp > 0:
         sp -= 1
         a = stack_i[sp]
@@ -126,62 +207,68 @@ def _emit(choice, i, j, out, n):
     return n
 
 
-@njit(cache=True)
-def remove_vertex(s, v, bound, mode, sx, sy, use_heap, ring, tris, cost, choice, out, dmap):
+@helper
+def remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, mode, sx, sy,
+                  hbound, scratch, cache):
     """Remove v and re-triangulate its hole; returns True when done.
 
     Interior vertices always qualify; a boundary vertex only where the boundary
     runs straight through it, so the domain never changes. With bound >= 0 the
     new triangles must all be within bound.
     """
-    k, closed = star(s, v, ring, tris)
+    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs = scratch
+    k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
         return False
-    vr = s.vr
-    vc = s.vc
     ntri_old = k if closed else k - 1
-    if not removable_star(s, v, ring, k, closed):
+    if not removable_star(VI, v, ring, k, closed):
         return False
-    best = triangulate_hole(s, ring, k, mode, sx, sy, cost, choice,
-                            bound if (mode != 1 and bound >= 0.0) else np.inf)
+    limit = bound if (mode != DELAUNAY and bound >= 0.0) else INF
+    pr = VI[v, VR]
+    pc = VI[v, VC]
+    best = triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choice,
+                            terr_t, worst_t, limit, hbound, cache, pr, pc, zs[pr * ncols + pc])
     if best == INF:
         return False
-    if mode == 0 and bound >= 0.0 and best > bound:
+    if mode == MIN_ERROR and bound >= 0.0 and best > bound:
         return False
-    n = _emit(choice, 0, k - 1, out, 0)
-    if mode == 1 and bound >= 0.0:
+    n = _emit(choice, k, out, work)
+    if mode == DELAUNAY and bound >= 0.0:
         for q in range(n):
             a = ring[out[q, 0]]
             b = ring[out[q, 1]]
             c = ring[out[q, 2]]
-            ev, w = scan_triangle(s.z, s.zs, s.ncols, vr[a], vc[a], vr[b], vc[b], vr[c], vc[c])
+            ev, w = scan(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC],
+                         VI[c, VR], VI[c, VC], hbound, bound)
             if ev > bound:
                 return False
+            terr_t[out[q, 0], out[q, 2]] = ev
+            worst_t[out[q, 0], out[q, 2]] = w
     # outer twins of the ring edges ring[i] -> ring[i+1]
-    outer = np.empty(MAXPOLY, np.int64)
+    outer = work[2]
     for q in range(ntri_old):
         t = tris[q]
-        # the half-edge of t not touching v
         for kk in range(3):
-            e = 3 * t + kk
-            if s.tri[e] != v and s.tri[nxt(e)] != v:
-                outer[q] = s.adj[e]
+            e = 4 * t + kk
+            if TI[t, kk] != v and TI[t, (kk + 1) % 3] != v:
+                outer[q] = twin(TI, e)
     for q in range(ntri_old):
-        kill_tri(s, tris[q])
-    s.vid[vr[v] * s.ncols + vc[v]] = -1
-    s.vhe[v] = -1
-    s.cnt[NVLIVE] -= 1
+        kill_tri(TI, VI, free, cnt, tris[q])
+    vid[VI[v, VR] * ncols + VI[v, VC]] = -1
+    VI[v, VHE] = -1
+    cnt[NVLIVE] -= 1
     for i in range(k):
         for j in range(k):
             dmap[i, j] = -1
-    newt = np.empty(MAXPOLY, np.int64)
+    newt = tris  # the killed slots are free again; the new triangles' ids go here
     for q in range(n):
         i = out[q, 0]
         l = out[q, 1]
         j = out[q, 2]
-        t = make_tri(s, ring[i], ring[l], ring[j])
+        t = make_tri(TI, VI, free, cnt, ring[i], ring[l], ring[j])
         newt[q] = t
-        # edges i->l, l->j, j->i
+        terr[t] = terr_t[i, j]
+        TI[t, TWORST] = worst_t[i, j]
         for kk in range(3):
             if kk == 0:
                 p0, p1 = i, l
@@ -189,36 +276,38 @@ def remove_vertex(s, v, bound, mode, sx, sy, use_heap, ring, tris, cost, choice,
                 p0, p1 = l, j
             else:
                 p0, p1 = j, i
-            e = 3 * t + kk
+            e = 4 * t + kk
             if p1 == p0 + 1:
-                link(s, e, outer[p0])
+                link(TI, e, outer[p0])
             elif p0 == k - 1 and p1 == 0:
                 if closed:
-                    link(s, e, outer[k - 1])
+                    link(TI, e, outer[k - 1])
                 else:
-                    s.adj[e] = -1
+                    TI[t, 3 + kk] = -1
             else:
                 dmap[p0, p1] = e
                 f = dmap[p1, p0]
                 if f >= 0:
-                    link(s, e, f)
-    for q in range(n):
-        update_error(s, newt[q], use_heap)
-    if mode == 1 and bound < 0.0:
-        _delaunay_hole(s, ring, k, dmap, use_heap)
+                    link(TI, e, f)
+    if mode == DELAUNAY:
+        if bound < 0.0:
+            _delaunay_hole(TI, VI, free, cnt, ring, k, dmap, pairs)
+            for q in range(n):
+                set_error(z, zs, ncols, delta, TI, terr, VI, newt[q], hbound)
     return True
 
 
-@njit(cache=True)
-def _delaunay_hole(s, ring, k, dmap, use_heap):
+@helper
+def _delaunay_hole(TI, VI, free, cnt, ring, k, dmap, pairs):
     """Lawson flips on the hole's own diagonals until each is locally Delaunay.
 
     Flips stay inside the hole (its boundary edges are constraints), so the
     result is the constrained Delaunay triangulation of the hole. Diagonals are
-    kept as vertex pairs because a flip renumbers half-edges.
+    kept as vertex pairs because a flip renumbers half-edges; a flip reuses the
+    two slots it frees, so the hole keeps its triangle ids.
     """
-    da = np.empty(2 * MAXPOLY, np.int64)
-    db = np.empty(2 * MAXPOLY, np.int64)
+    da = pairs[0]
+    db = pairs[1]
     nd = 0
     for i in range(k):
         for j in range(i + 1, k):
@@ -226,20 +315,19 @@ def _delaunay_hole(s, ring, k, dmap, use_heap):
                 da[nd] = ring[i]
                 db[nd] = ring[j]
                 nd += 1
-    vr = s.vr
-    vc = s.vc
     for _ in range(4 * k):
         changed = False
         for q in range(nd):
-            e = find_halfedge(s, da[q], db[q])
+            e = find_halfedge(TI, VI, da[q], db[q])
             if e < 0:
                 continue
-            f = s.adj[e]
+            f = twin(TI, e)
             if f < 0:
                 continue
-            a, b, c, d = quad_vertices(s, e, f)
-            if incircle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], vr[d], vc[d]) > 1e-9 and quad_convex(s, e):
-                flip(s, e, use_heap)
+            a, b, c, d = quad(TI, e)
+            if incircle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC],
+                        VI[d, VR], VI[d, VC]) > 1e-9 and convex(TI, VI, e):
+                flip(TI, VI, free, cnt, e)
                 da[q] = c
                 db[q] = d
                 changed = True
@@ -247,24 +335,20 @@ def _delaunay_hole(s, ring, k, dmap, use_heap):
             break
 
 
-@njit(cache=True)
-def _normal(s, t, sx, sy):
-    a = s.tri[3 * t]
-    b = s.tri[3 * t + 1]
-    c = s.tri[3 * t + 2]
-    vr = s.vr
-    vc = s.vc
-    z = s.z
-    nc = s.ncols
-    ax = vc[a] * sx
-    ay = -vr[a] * sy
-    az = z[vr[a] * nc + vc[a]]
-    ux = vc[b] * sx - ax
-    uy = -vr[b] * sy - ay
-    uz = z[vr[b] * nc + vc[b]] - az
-    wx = vc[c] * sx - ax
-    wy = -vr[c] * sy - ay
-    wz = z[vr[c] * nc + vc[c]] - az
+@helper
+def _normal(z, ncols, TI, VI, t, sx, sy):
+    a = TI[t, 0]
+    b = TI[t, 1]
+    c = TI[t, 2]
+    ax = VI[a, VC] * sx
+    ay = -VI[a, VR] * sy
+    az = z[VI[a, VR] * ncols + VI[a, VC]]
+    ux = VI[b, VC] * sx - ax
+    uy = -VI[b, VR] * sy - ay
+    uz = z[VI[b, VR] * ncols + VI[b, VC]] - az
+    wx = VI[c, VC] * sx - ax
+    wy = -VI[c, VR] * sy - ay
+    wz = z[VI[c, VR] * ncols + VI[c, VC]] - az
     nx = uy * wz - uz * wy
     ny = uz * wx - ux * wz
     nz = ux * wy - uy * wx
@@ -274,14 +358,20 @@ def _normal(s, t, sx, sy):
     return nx / ln, ny / ln, nz / ln
 
 
-@njit(cache=True)
+@helper
 def sym3_eigvals(a00, a01, a02, a11, a12, a22):
     """Eigenvalues (ascending) of a symmetric 3x3 matrix, closed form."""
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     q = (a00 + a11 + a22) / 3.0
     if p1 <= 1e-300:
-        e = np.sort(np.array([a00, a11, a22]))
-        return e[0], e[1], e[2]
+        x, y, w = a00, a11, a22
+        if x > y:
+            x, y = y, x
+        if y > w:
+            y, w = w, y
+            if x > y:
+                x, y = y, x
+        return x, y, w
     p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
     p = np.sqrt(p2 / 6.0)
     b00 = (a00 - q) / p
@@ -299,16 +389,16 @@ def sym3_eigvals(a00, a01, a02, a11, a12, a22):
     return e3, e2, e1
 
 
-@njit(cache=True)
-def normal_eigvals(s, v, sx, sy, ring, tris):
+@helper
+def normal_eigvals(z, ncols, TI, VI, v, sx, sy, ring, tris):
     """The two smaller eigenvalues of R(v) = (1/k) sum n n^T over v's triangles."""
-    k, closed = star(s, v, ring, tris)
+    k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
         return INF, INF
     nt = k if closed else k - 1
     r00 = r01 = r02 = r11 = r12 = r22 = 0.0
     for q in range(nt):
-        nx, ny, nz = _normal(s, tris[q], sx, sy)
+        nx, ny, nz = _normal(z, ncols, TI, VI, tris[q], sx, sy)
         r00 += nx * nx
         r01 += nx * ny
         r02 += nx * nz
@@ -319,28 +409,28 @@ def normal_eigvals(s, v, sx, sy, ring, tris):
     return e0, e1
 
 
-@njit(cache=True)
-def removal_pass(s, delta_lambda, bound, sx, sy, use_heap, fixed):
+@kernel
+def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambda, bound, sx, sy,
+                  fixed, hbound):
     """Remove every vertex whose two smaller normal eigenvalues are below delta_lambda."""
-    ring = np.empty(MAXPOLY, np.int64)
-    tris = np.empty(MAXPOLY, np.int64)
-    cost = np.empty((MAXPOLY, MAXPOLY), np.float64)
-    choice = np.empty((MAXPOLY, MAXPOLY), np.int64)
-    out = np.empty((MAXPOLY, 3), np.int64)
-    dmap = np.empty((MAXPOLY, MAXPOLY), np.int64)
+    scratch = new_scratch()
+    cache = new_cache(0)
+    ring = scratch[0]
+    tris = scratch[1]
     removed = 0
-    nv = s.cnt[NV]
+    nv = cnt[NV]
     for v in range(nv):
-        if s.vhe[v] < 0 or fixed[v]:
+        if VI[v, VHE] < 0 or fixed[v]:
             continue
-        l0, l1 = normal_eigvals(s, v, sx, sy, ring, tris)
+        l0, l1 = normal_eigvals(z, ncols, TI, VI, v, sx, sy, ring, tris)
         if l0 < delta_lambda and l1 < delta_lambda:
-            if remove_vertex(s, v, bound, 1, sx, sy, use_heap, ring, tris, cost, choice, out, dmap):
+            if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
+                             DELAUNAY, sx, sy, hbound, scratch, cache):
                 removed += 1
     return removed
 
 
 def remove_flat_vertices(hm, delta_lambda: float, bound: float = -1.0) -> int:
     """The paper's removal pass over ``hm``; fixed vertices stay."""
-    return int(removal_pass(hm.state, float(delta_lambda), float(bound), hm.sx, hm.sy,
-                            hm.use_heap, hm.fixed))
+    return int(_removal_pass(*hm.mesh_args(), float(delta_lambda), float(bound), hm.sx, hm.sy,
+                             hm.fixed, hm.bound))

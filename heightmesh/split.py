@@ -2,19 +2,24 @@
 
 A triangle is a candidate where the detail energy of level m+1 under it exceeds
 δd; it splits the common edge of its valid pair (the neighbour with the same
-dominant coefficient), else its longest edge. See ``docs/method.md`` §4.1 for
-the choices where the paper is vague (the split point, triangles with no
-sample inside an edge).
+dominant coefficient), else its longest edge. docs/method.md §3 gives the
+choices where the paper is vague (the split point, triangles with no sample
+inside an edge).
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .jit import helper, kernel
 
-from .halfedge import NT, NV, add_vertex, insert_sample, nxt, split_edge
+from .halfedge import (
+    NFREE, NT, NV, TA, TWORST, VC, VR, add_vertex, locate, nxt, org, set_error, split_edge,
+    split_triangle, twin,
+)
+
+NO_SPLIT, WORST_SAMPLE = -1, -2  # a triangle's choice, besides one of its half-edges
 
 
-@njit(cache=True)
+@helper
 def _gcd(a, b):
     a = abs(a)
     b = abs(b)
@@ -23,8 +28,8 @@ def _gcd(a, b):
     return a
 
 
-@njit(cache=True)
-def split_point(s, e):
+@helper
+def split_point(z, ncols, TI, VI, e):
     """The sample on half-edge e where a split goes, or -1 if it has none inside.
 
     Our reading of the paper's orientation-guided split: among the samples
@@ -32,24 +37,24 @@ def split_point(s, e):
     straight edge (where a discontinuity crosses it); the midpoint sample when
     the edge is straight in the data.
     """
-    a = s.tri[e]
-    b = s.tri[nxt(e)]
-    ra = s.vr[a]
-    ca = s.vc[a]
-    dr = s.vr[b] - ra
-    dc = s.vc[b] - ca
+    a = org(TI, e)
+    b = org(TI, nxt(e))
+    ra = np.int64(VI[a, VR])
+    ca = np.int64(VI[a, VC])
+    dr = VI[b, VR] - ra
+    dc = VI[b, VC] - ca
     g = _gcd(dr, dc)
     if g < 2:
         return -1
     sr = dr // g
     sc = dc // g
-    za = s.z[ra * s.ncols + ca]
-    zb = s.z[s.vr[b] * s.ncols + s.vc[b]]
+    za = z[ra * ncols + ca]
+    zb = z[VI[b, VR] * ncols + VI[b, VC]]
     mid = g // 2
     best = -1.0
     bk = mid
     for kk in range(1, g):
-        zz = s.z[(ra + kk * sr) * s.ncols + ca + kk * sc]
+        zz = z[(ra + kk * sr) * ncols + ca + kk * sc]
         if zz != zz:
             return -1
         dev = abs(zz - (za + (zb - za) * kk / g))
@@ -57,12 +62,13 @@ def split_point(s, e):
         if dev > best + 1e-12 or (abs(dev - best) <= 1e-12 and abs(kk - mid) < abs(bk - mid)):
             best = dev
             bk = kk
-    return (ra + bk * sr) * s.ncols + ca + bk * sc
+    return (ra + bk * sr) * ncols + ca + bk * sc
 
 
-@njit(cache=True)
-def split_pass(s, energy, dominant, scale, delta_d, region, err_gate, use_heap, stack):
-    """One round of the paper's edge split at one level.
+@kernel
+def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, dominant, scale,
+                delta_d, region, err_gate, bound):
+    """One round of the paper's edge split at one level; returns the number of splits.
 
     A triangle is active when sqrt(e) at the level-m square containing its
     centre of mass exceeds delta_d. It splits the common edge of its valid pair
@@ -72,102 +78,107 @@ def split_pass(s, energy, dominant, scale, delta_d, region, err_gate, use_heap, 
     of whose edges has a sample inside splits at its worst sample instead.
     With an error criterion (``err_gate`` >= 0) a triangle already within it
     is not active: the criterion is met there, whatever the detail energy.
-    A triangle takes part in at most one split per round. Returns the number
-    of splits.
+    A triangle takes part in at most one split per round. The caller makes room
+    for the worst case (one vertex and two triangles per triangle).
     """
     ny, nx = energy.shape
-    nt = s.cnt[NT]
-    used = np.zeros(s.talive.shape[0], np.uint8)
+    nt = cnt[NT]
+    used = np.zeros(nt, np.uint8)
     act = np.zeros(nt, np.uint8)
     dom = np.zeros(nt, np.int8)
-    nc = s.ncols
     for t in range(nt):
-        if s.talive[t] == 0:
+        if TI[t, TA] < 0:
             continue
-        a = s.tri[3 * t]
-        b = s.tri[3 * t + 1]
-        c = s.tri[3 * t + 2]
-        br = (s.vr[a] + s.vr[b] + s.vr[c]) / 3.0
-        bc = (s.vc[a] + s.vc[b] + s.vc[c]) / 3.0
+        a = TI[t, 0]
+        b = TI[t, 1]
+        c = TI[t, 2]
+        br = (VI[a, VR] + VI[b, VR] + VI[c, VR]) / 3.0
+        bc = (VI[a, VC] + VI[b, VC] + VI[c, VC]) / 3.0
         j = min(ny - 1, max(0, int(np.floor(br / scale))))
         i = min(nx - 1, max(0, int(np.floor(bc / scale))))
         dom[t] = dominant[j, i]
-        if energy[j, i] > delta_d and (err_gate < 0.0 or s.terr[t] > err_gate):
+        if energy[j, i] > delta_d and (err_gate < 0.0 or terr[t] > err_gate):
             rr = int(np.floor(br + 0.5))
             cc = int(np.floor(bc + 0.5))
-            if region[rr * nc + cc]:
+            if region[rr * ncols + cc]:
                 act[t] = 1
-    # choose edges
-    chosen = np.full(nt, -1, np.int64)
+    chosen = np.full(nt, NO_SPLIT, np.int64)
     for t in range(nt):
         if act[t] == 0 or used[t]:
             continue
         best_e = -1
-        best_len = -1.0
+        best_len = -1
         best_valid = False
         splittable = False
         for k in range(3):
-            e = 3 * t + k
-            f = s.adj[e]
-            a = s.tri[e]
-            b = s.tri[nxt(e)]
-            ln = float((s.vr[a] - s.vr[b]) ** 2 + (s.vc[a] - s.vc[b]) ** 2)
-            if _gcd(s.vr[b] - s.vr[a], s.vc[b] - s.vc[a]) < 2:
+            e = 4 * t + k
+            f = twin(TI, e)
+            a = TI[t, k]
+            b = TI[t, (k + 1) % 3]
+            dr = VI[a, VR] - VI[b, VR]
+            dc = VI[a, VC] - VI[b, VC]
+            if _gcd(dr, dc) < 2:
                 continue
             splittable = True
-            if f >= 0 and used[f // 3]:
+            if f >= 0 and used[f >> 2]:
                 continue
-            valid = f >= 0 and dom[t] != 0 and f // 3 < nt and dom[f // 3] == dom[t]
+            ln = np.int64(dr) * dr + np.int64(dc) * dc
+            valid = f >= 0 and dom[t] != 0 and f >> 2 < nt and dom[f >> 2] == dom[t]
             if (valid and not best_valid) or (valid == best_valid and ln > best_len):
                 best_e = e
                 best_len = ln
                 best_valid = valid
         if best_e < 0:
-            if not splittable and s.tworst[t] >= 0 and s.terr[t] > 0.0:
+            if not splittable and TI[t, TWORST] >= 0 and terr[t] > 0.0:
                 # no edge has a sample inside (common on a grid): our choice is
                 # to split the triangle at its worst sample instead (1 -> 3)
                 used[t] = 1
-                chosen[t] = -2
+                chosen[t] = WORST_SAMPLE
             continue
         used[t] = 1
-        f = s.adj[best_e]
+        f = twin(TI, best_e)
         if f >= 0:
-            used[f // 3] = 1
+            used[f >> 2] = 1
         chosen[t] = best_e
     nsplit = 0
-    cap_t = s.talive.shape[0]
-    cap_v = s.vr.shape[0]
     for t in range(nt):
         e = chosen[t]
-        if e == -1:
+        if e == NO_SPLIT:
             continue
-        if s.cnt[NT] + 4 >= cap_t or s.cnt[NV] + 1 >= cap_v:
-            return -1 - nsplit
-        if e == -2:
-            if insert_sample(s, t, s.tworst[t], use_heap, False, stack) >= 0:
-                nsplit += 1
+        if e == WORST_SAMPLE:
+            p = TI[t, TWORST]
+            r = p // ncols
+            c = p - r * ncols
+            k, on = locate(TI, VI, t, r, c)
+            if on != 0 or vid[p] >= 0:
+                continue
+            v = add_vertex(VI, vid, cnt, ncols, r, c)
+            t0, t1, t2 = split_triangle(TI, VI, free, cnt, t, v)
+            set_error(z, zs, ncols, delta, TI, terr, VI, t0, bound)
+            set_error(z, zs, ncols, delta, TI, terr, VI, t1, bound)
+            set_error(z, zs, ncols, delta, TI, terr, VI, t2, bound)
+            nsplit += 1
             continue
-        p = split_point(s, e)
+        p = split_point(z, ncols, TI, VI, e)
         if p < 0:
             continue
-        r = p // nc
-        c = p - r * nc
-        v = add_vertex(s, r, c)
-        split_edge(s, e, v, use_heap, False, stack)
+        r = p // ncols
+        v = add_vertex(VI, vid, cnt, ncols, r, p - r * ncols)
+        t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, e, v)
+        set_error(z, zs, ncols, delta, TI, terr, VI, t0, bound)
+        set_error(z, zs, ncols, delta, TI, terr, VI, t1, bound)
+        if t2 >= 0:
+            set_error(z, zs, ncols, delta, TI, terr, VI, t2, bound)
+            set_error(z, zs, ncols, delta, TI, terr, VI, t3, bound)
         nsplit += 1
     return nsplit
 
 
 def split_round(hm, energy, dominant, scale, delta_d, region_flat, err_gate=-1.0) -> int:
     """One split pass over ``hm`` (a :class:`~heightmesh.halfedge.HalfEdgeMesh`);
-    grows the arrays when a pass runs out of room. Returns the number of splits."""
-    total = 0
-    while True:
-        nt = hm.triangles
-        # a pass adds at most two triangles per triangle (a 1 -> 3 split) and one vertex
-        hm.ensure(nt + 16, 2 * nt + 16)
-        n = split_pass(hm.state, energy, dominant, float(scale), float(delta_d),
-                       region_flat, float(err_gate), hm.use_heap, hm.stack)
-        if n >= 0:
-            return total + n
-        total += -1 - n  # ran out of room part way; the rest goes next call
+    returns the number of splits."""
+    nt = hm.triangles
+    # a pass adds at most one vertex and two triangles per triangle (a 1 -> 3 split)
+    hm.ensure(nt + 16, 2 * nt + 16)
+    return int(_split_pass(*hm.mesh_args(), energy, dominant, float(scale), float(delta_d),
+                           region_flat, float(err_gate), hm.bound))

@@ -3,18 +3,48 @@ swaps of the clean-up.
 
 R_θ compares the smallest angle after and before the swap, R_ε the error
 before and after; a swap is made where ξ > 1. Under a bound, a swap may not
-raise the pair's error above the bound (``docs/method.md`` §4.2.1).
+raise the pair's error above the bound (docs/method.md §3).
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from .jit import helper, kernel
 
-from .halfedge import EPOCH, NT, flip, min_angle, quad_convex, quad_vertices, scan_triangle_limit
+from .geometry import min_angle, scan
+from .halfedge import EPOCH, NT, TA, TSTAMP, TWORST, VC, VR, convex, flip, quad, twin
+
+XI_EPS = 1e-9  # xi must pass 1 by this much: a swap and its reverse never both pass
+RATIO_CAP = 10.0  # neither ratio of xi may drown the other
 
 
-@njit(cache=True)
-def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap, since):
+@helper
+def _scan2(z, zs, ncols, delta, VI, a, b, c, d, hbound, stop):
+    """Errors of the two triangles (c, a, d) and (d, b, c) a swap would make;
+    the second is not scanned when the first is surely above ``stop``."""
+    e1, w1 = scan(z, zs, ncols, delta, VI[c, VR], VI[c, VC], VI[a, VR], VI[a, VC],
+                  VI[d, VR], VI[d, VC], hbound, stop)
+    if e1 > stop:
+        return e1, w1, e1, w1
+    e2, w2 = scan(z, zs, ncols, delta, VI[d, VR], VI[d, VC], VI[b, VR], VI[b, VC],
+                  VI[c, VR], VI[c, VC], hbound, stop)
+    return e1, w1, e2, w2
+
+
+@helper
+def _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2):
+    """Flip half-edge e whose new triangles were scanned already."""
+    g = flip(TI, VI, free, cnt, e)
+    t1 = g >> 2
+    t2 = twin(TI, g) >> 2
+    terr[t1] = e1
+    TI[t1, TWORST] = w1
+    terr[t2] = e2
+    TI[t2, TWORST] = w2
+
+
+@kernel
+def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy, bound, rounds,
+               since, hbound):
     """Swap every interior edge whose xi exceeds 1; returns the number of swaps.
 
     R_theta = min angle after / before, R_eps = error before / after (the
@@ -26,41 +56,41 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap, since):
     total = 0
     for _ in range(rounds):
         nflip = 0
-        nt = s.cnt[NT]
+        nt = cnt[NT]
         for t in range(nt):
-            if s.talive[t] == 0:
+            if TI[t, TA] < 0:
                 continue
             for k in range(3):
-                e = 3 * t + k
-                if s.talive[e // 3] == 0:
+                if TI[t, TA] < 0:
                     break
-                f = s.adj[e]
+                e = 4 * t + k
+                f = twin(TI, e)
                 if f < 0 or f < e:
                     continue
-                u = f // 3
-                if s.tstamp[t] < since and s.tstamp[u] < since:
+                u = f >> 2
+                if TI[t, TSTAMP] < since and TI[u, TSTAMP] < since:
                     continue
-                if not quad_convex(s, e):
+                if not convex(TI, VI, e):
                     continue
-                a, b, c, d = quad_vertices(s, e, f)
-                vr = s.vr
-                vc = s.vc
+                a, b, c, d = quad(TI, e)
                 th_b = min(
-                    min_angle(vr[a], vc[a], vr[b], vc[b], vr[c], vc[c], sx, sy),
-                    min_angle(vr[b], vc[b], vr[a], vc[a], vr[d], vc[d], sx, sy),
-                )
+                    min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC],
+                              sx, sy),
+                    min_angle(VI[b, VR], VI[b, VC], VI[a, VR], VI[a, VC], VI[d, VR], VI[d, VC],
+                              sx, sy))
                 th_a = min(
-                    min_angle(vr[c], vc[c], vr[a], vc[a], vr[d], vc[d], sx, sy),
-                    min_angle(vr[d], vc[d], vr[b], vc[b], vr[c], vc[c], sx, sy),
-                )
-                eb = max(s.terr[t], s.terr[u])
-                r_th = 10.0 if th_b <= 0.0 else min(th_a / th_b, 10.0)
+                    min_angle(VI[c, VR], VI[c, VC], VI[a, VR], VI[a, VC], VI[d, VR], VI[d, VC],
+                              sx, sy),
+                    min_angle(VI[d, VR], VI[d, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC],
+                              sx, sy))
+                eb = max(terr[t], terr[u])
+                r_th = RATIO_CAP if th_b <= 0.0 else min(th_a / th_b, RATIO_CAP)
                 # the largest error after the swap that can still give xi > 1:
                 # scans stop as soon as they pass it
-                need = 1.0 + 1e-9 - alpha * r_th
+                need = 1.0 + XI_EPS - alpha * r_th
                 if alpha < 1.0:
                     q = need / (1.0 - alpha)  # R_eps must exceed q
-                    if q >= 10.0:
+                    if q >= RATIO_CAP:
                         continue
                     limit = np.inf if q <= 0.0 else eb / q
                 else:
@@ -69,22 +99,17 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap, since):
                     limit = np.inf
                 if bound >= 0.0:
                     limit = min(limit, max(bound, eb))
-                e1, w1 = scan_triangle_limit(s.z, s.zs, s.ncols, vr[c], vc[c], vr[a], vc[a],
-                                             vr[d], vc[d], limit)
-                if e1 > limit:
-                    continue
-                e2, w2 = scan_triangle_limit(s.z, s.zs, s.ncols, vr[d], vc[d], vr[b], vc[b],
-                                             vr[c], vc[c], limit)
-                if e2 > limit:
+                e1, w1, e2, w2 = _scan2(z, zs, ncols, delta, VI, a, b, c, d, hbound, limit)
+                if e1 > limit or e2 > limit:
                     continue
                 ea = max(e1, e2)
                 if ea == 0.0:
-                    r_eps = 1.0 if eb == 0.0 else 10.0
+                    r_eps = 1.0 if eb == 0.0 else RATIO_CAP
                 else:
-                    r_eps = min(eb / ea, 10.0)
+                    r_eps = min(eb / ea, RATIO_CAP)
                 xi = alpha * r_th + (1.0 - alpha) * r_eps
-                if xi > 1.0 + 1e-9:
-                    flip(s, e, use_heap)
+                if xi > 1.0 + XI_EPS:
+                    _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2)
                     nflip += 1
                     break
         total += nflip
@@ -93,8 +118,8 @@ def swap_pass(s, alpha, sx, sy, bound, rounds, use_heap, since):
     return total
 
 
-@njit(cache=True)
-def flip_to_lower_error(s, rounds, use_heap, since):
+@kernel
+def _lower_error_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, rounds, since, hbound):
     """Data-dependent swaps (alpha = 0) that strictly lower the pair's max error.
 
     Lowering the pair's maximum can never break a bound the pair already held.
@@ -103,33 +128,26 @@ def flip_to_lower_error(s, rounds, use_heap, since):
     total = 0
     for _ in range(rounds):
         nflip = 0
-        nt = s.cnt[NT]
+        nt = cnt[NT]
         for t in range(nt):
-            if s.talive[t] == 0:
+            if TI[t, TA] < 0:
                 continue
             for k in range(3):
-                e = 3 * t + k
-                f = s.adj[e]
+                e = 4 * t + k
+                f = twin(TI, e)
                 if f < 0 or f < e:
                     continue
-                u = f // 3
-                if s.tstamp[t] < since and s.tstamp[u] < since:
+                u = f >> 2
+                if TI[t, TSTAMP] < since and TI[u, TSTAMP] < since:
                     continue
-                if not quad_convex(s, e):
+                if not convex(TI, VI, e):
                     continue
-                a, b, c, d = quad_vertices(s, e, f)
-                vr = s.vr
-                vc = s.vc
-                eb = max(s.terr[t], s.terr[u])
+                a, b, c, d = quad(TI, e)
+                eb = max(terr[t], terr[u])
                 limit = eb * (1.0 - 1e-12)
-                e1, w1 = scan_triangle_limit(s.z, s.zs, s.ncols, vr[c], vc[c], vr[a], vc[a],
-                                             vr[d], vc[d], limit)
-                if e1 >= limit:
-                    continue
-                e2, w2 = scan_triangle_limit(s.z, s.zs, s.ncols, vr[d], vc[d], vr[b], vc[b],
-                                             vr[c], vc[c], limit)
+                e1, w1, e2, w2 = _scan2(z, zs, ncols, delta, VI, a, b, c, d, hbound, limit)
                 if max(e1, e2) < limit:
-                    flip(s, e, use_heap)
+                    _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2)
                     nflip += 1
                     break
         total += nflip
@@ -142,7 +160,12 @@ def swap(hm, alpha: float, bound: float = -1.0, rounds: int = 3, everywhere=Fals
     """Swap by ξ where the mesh changed since the last swap (or everywhere)."""
     since = 0 if everywhere else hm.swap_epoch
     hm.new_epoch()
-    n = int(swap_pass(hm.state, float(alpha), hm.sx, hm.sy, float(bound), rounds,
-                      hm.use_heap, since))
-    hm.swap_epoch = int(hm.state.cnt[EPOCH])
+    n = int(_swap_pass(*hm.mesh_args(), float(alpha), hm.sx, hm.sy, float(bound), int(rounds),
+                       since, hm.bound))
+    hm.swap_epoch = int(hm.cnt[EPOCH])
     return n
+
+
+def lower_error_swaps(hm, rounds: int, since: int) -> int:
+    """Swaps that strictly lower a pair's error, where the mesh changed since ``since``."""
+    return int(_lower_error_pass(*hm.mesh_args(), int(rounds), int(since), hm.bound))

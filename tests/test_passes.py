@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st, HealthCheck
 
-from heightmesh import halfedge, removal, split
+from heightmesh import geometry, halfedge, removal, split
 from heightmesh.cleanup import clean_up
 from heightmesh.completion import complete
 from heightmesh.halfedge import HalfEdgeMesh
@@ -23,7 +23,7 @@ def two_triangles(rows, cols):
 
 def refiner_for(z, mesh=None):
     field = HeightField.from_array(z)
-    ref = HalfEdgeMesh(field.z, field.z.copy())
+    ref = HalfEdgeMesh(field.z)
     ref.load(mesh if mesh is not None else two_triangles(*z.shape))
     return field, ref
 
@@ -43,21 +43,23 @@ def fbm(rows, cols, seed=0, amp=50.0):
 def test_scan_matches_brute_force_interpolation():
     z = fbm(30, 40)
     field, ref = refiner_for(z)
-    s = ref.state
-    err, worst = halfedge.scan_triangle(s.z, s.zs, s.ncols, 0, 0, 29, 0, 29, 39)
-    # brute force over the same triangle with barycentric weights
-    best = 0.0
-    for r in range(30):
-        for c in range(40):
-            # triangle (0,0) (29,0) (29,39): inside when c <= r*39/29
-            if c * 29 <= r * 39:
-                w_c = c / 39.0
-                w_r = r / 29.0
-                zi = z[0, 0] + (z[29, 0] - z[0, 0]) * w_r + (z[29, 39] - z[29, 0]) * w_c
-                best = max(best, abs(zi - z[r, c]))
-    assert err == pytest.approx(best, rel=1e-9, abs=1e-9)
-    r, c = divmod(worst, 40)
-    assert c * 29 <= r * 39
+    zf = ref.z
+    for scan in (lambda *v: geometry.exact_scan(zf, zf, 40, *v),
+                 lambda *v: geometry.scan(zf, zf, 40, ref.delta, *v, np.inf, np.inf)):
+        err, worst = scan(0, 0, 29, 0, 29, 39)
+        # brute force over the same triangle with barycentric weights
+        best = 0.0
+        for r in range(30):
+            for c in range(40):
+                # triangle (0,0) (29,0) (29,39): inside when c <= r*39/29
+                if c * 29 <= r * 39:
+                    w_c = c / 39.0
+                    w_r = r / 29.0
+                    zi = z[0, 0] + (z[29, 0] - z[0, 0]) * w_r + (z[29, 39] - z[29, 0]) * w_c
+                    best = max(best, abs(zi - z[r, c]))
+        assert err == pytest.approx(best, rel=1e-9, abs=1e-9)
+        r, c = divmod(worst, 40)
+        assert c * 29 <= r * 39
 
 
 @pytest.mark.parametrize("bound", [0.5, 2.0, 8.0])
@@ -171,12 +173,12 @@ def test_split_lands_on_a_sample_of_the_edge():
     z = np.zeros((9, 9))
     z[:, 6:] = 10.0  # a step: the split point follows the data, not the midpoint
     field, ref = refiner_for(z)
-    s = ref.state
+    TI, VI = ref.TI, ref.VI
     # the half-edge along the top row (0,8)->(0,0) lives in triangle (0,2,3)
-    for e in range(6):
-        a, b = s.tri[e], s.tri[halfedge.nxt(e)]
-        if {(s.vr[a], s.vc[a]), (s.vr[b], s.vc[b])} == {(0, 0), (0, 8)}:
-            p = split.split_point(s, e)
+    for e in (4 * t + k for t in range(2) for k in range(3)):
+        a, b = halfedge.org(TI, e), halfedge.org(TI, halfedge.nxt(e))
+        if {(VI[a, 0], VI[a, 1]), (VI[b, 0], VI[b, 1])} == {(0, 0), (0, 8)}:
+            p = split.split_point(ref.z, ref.ncols, TI, VI, e)
             r, c = divmod(p, 9)
             assert r == 0 and 0 < c < 8
             assert c in (5, 6)  # where the step crosses the edge
@@ -216,24 +218,20 @@ def test_sym3_eigvals_match_numpy():
 
 
 def test_normal_eigenvalues_flat_and_ridge():
-    z = np.zeros((5, 5))
-    field = HeightField.from_array(z)
-    ref = HalfEdgeMesh(field.z, field.z.copy())
-    ref.load(full_grid_mesh(field))
     ring = np.empty(halfedge.MAXPOLY, np.int64)
     tris = np.empty(halfedge.MAXPOLY, np.int64)
-    s = ref.state
-    v = int(s.vid[2 * 5 + 2])
-    l0, l1 = removal.normal_eigvals(s, v, 1.0, 1.0, ring, tris)
-    assert l0 == pytest.approx(0, abs=1e-12) and l1 == pytest.approx(0, abs=1e-12)
-    z2 = np.zeros((5, 5))
-    z2[2, 2] = 3.0  # a spike: normals vary in both directions
-    field2 = HeightField.from_array(z2)
-    ref2 = HalfEdgeMesh(field2.z, field2.z.copy())
-    ref2.load(full_grid_mesh(field2))
-    s2 = ref2.state
-    l0, l1 = removal.normal_eigvals(s2, int(s2.vid[12]), 1.0, 1.0, ring, tris)
-    assert l0 > 0.05 and l1 > 0.05
+    for spike, flat in ((0.0, True), (3.0, False)):
+        z = np.zeros((5, 5))
+        z[2, 2] = spike  # a spike: normals vary in both directions
+        field = HeightField.from_array(z)
+        ref = HalfEdgeMesh(field.z)
+        ref.load(full_grid_mesh(field))
+        v = int(ref.vid[2 * 5 + 2])
+        l0, l1 = removal.normal_eigvals(ref.z, ref.ncols, ref.TI, ref.VI, v, 1.0, 1.0, ring, tris)
+        if flat:
+            assert l0 == pytest.approx(0, abs=1e-12) and l1 == pytest.approx(0, abs=1e-12)
+        else:
+            assert l0 > 0.05 and l1 > 0.05
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -250,15 +248,14 @@ def test_random_fields_complete_and_clean_up_within_bound(rows, cols, seed, boun
 
 def test_state_capacity_stays_within_what_a_triangulation_can_use():
     # vertices are distinct samples and a triangulation of n points has < 2n triangles:
-    # however much a caller reserves, capacity stops there (the doubling once reached 8x)
+    # however much a caller reserves, triangle capacity stops there
     z = np.zeros((30, 40))
     n = z.size
-    s = halfedge.new_state(z, 64, 128)
-    s = halfedge.grow(s, 10 * n, 40 * n)
-    assert len(s.vr) <= n + 64 and len(s.talive) <= 2 * n + 1024
-    assert len(s.vr) >= n and len(s.talive) >= 2 * n  # still room for the full grid mesh
+    hm = HalfEdgeMesh(z, cap_v=64, cap_t=128)
+    hm.ensure(10 * n, 40 * n)
+    assert len(hm.TI) <= 2 * n + 1024
+    assert len(hm.VI) >= n and len(hm.TI) >= 2 * n  # still room for the full grid mesh
     # and a full-resolution mesh built through it is exact and complete
-    from heightmesh.heightfield import HeightField
     import heightmesh
 
     rng = np.random.default_rng(3)
@@ -266,3 +263,33 @@ def test_state_capacity_stays_within_what_a_triangulation_can_use():
     r = heightmesh.mesh(f, max_error=0.0)
     assert r.mesh.n_triangles == 2 * 29 * 39 and r.summary["max_error"] == 0.0
     assert_mesh_ok(r.mesh, f, max_error=0.0)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), pts=st.lists(st.tuples(st.integers(0, 30), st.integers(0, 40)),
+                                                  min_size=3, max_size=3),
+       scale=st.sampled_from([1e-3, 1.0, 1e3, 1e6]), quantised=st.booleans())
+def test_fast_scan_is_exact_where_the_bound_is(seed, pts, scale, quantised):
+    # the kernels' scan: within delta of the evaluator's error, on the same side of
+    # the bound, and the evaluator's own answer at the bound (ties included)
+    rng = np.random.default_rng(seed)
+    z = rng.normal(0, scale, (31, 41))
+    if quantised:
+        z = np.round(z / scale * 4) * scale / 4  # many exact ties
+    z = z.ravel()
+    (r0, c0), (r1, c1), (r2, c2) = pts
+    exact, w_exact = geometry.exact_scan(z, z, 41, r0, c0, r1, c1, r2, c2)
+    delta = geometry.scan_delta(z)
+    fast, w = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, np.inf, np.inf)
+    assert abs(fast - exact) <= delta
+    if exact > 0:
+        assert w >= 0
+    for bound in (exact, np.nextafter(exact, 0.0), np.nextafter(exact, np.inf), 0.5 * exact):
+        got, _ = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, bound, np.inf)
+        assert (got > bound) == (exact > bound)
+    # a scan told to stop above the exact maximum never reports more
+    got, _ = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, exact, exact)
+    assert got <= exact
+    if exact > 0:  # and one told to stop below it says "above"
+        got, _ = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, 0.5 * exact, 0.5 * exact)
+        assert got > 0.5 * exact

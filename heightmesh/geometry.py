@@ -1,0 +1,221 @@
+"""Geometry every pass shares: exact predicates on integer grid samples, the
+smallest angle of a triangle, and the scan that finds a triangle's largest
+vertical error (numba).
+
+The scan is fast and approximate where that cannot matter and exact where it
+can: see docs/method.md, "Exact where it matters".
+"""
+from __future__ import annotations
+
+import numpy as np
+from .jit import helper, kernel
+
+from .evaluation import _interp, _setup, _sort3, _span
+
+# The fast scan's error differs from the evaluator's by less than
+# DELTA_PER_HEIGHT * (largest |height|); docs/method.md derives the bound.
+DELTA_PER_HEIGHT = 2.0 ** -44
+
+
+def scan_delta(z: np.ndarray) -> float:
+    """The margin within which the fast scan defers to the exact one, for heights ``z``."""
+    finite = z[np.isfinite(z)]
+    zmax = float(np.abs(finite).max()) if finite.size else 0.0
+    return DELTA_PER_HEIGHT * zmax
+
+
+@helper(inline="always")
+def orient(ra, ca, rb, cb, rp, cp):
+    """Twice the signed area of (a, b, p) in the frame (col, -row); > 0 is CCW."""
+    return (cb - ca) * (ra - rp) - (ra - rb) * (cp - ca)
+
+
+@helper(inline="always")
+def incircle(ra, ca, rb, cb, rc, cc, rd, cd):
+    """> 0 when d lies inside the circumcircle of CCW triangle (a, b, c)."""
+    ax = float(ca - cd)
+    ay = float(rd - ra)
+    bx = float(cb - cd)
+    by = float(rd - rb)
+    cx = float(cc - cd)
+    cy = float(rd - rc)
+    a2 = ax * ax + ay * ay
+    b2 = bx * bx + by * by
+    c2 = cx * cx + cy * cy
+    return ax * (by * c2 - b2 * cy) - ay * (bx * c2 - b2 * cx) + a2 * (bx * cy - by * cx)
+
+
+@helper
+def min_angle(ra, ca, rb, cb, rc, cc, sx, sy):
+    """Smallest interior angle (radians) of a triangle, x scaled by sx, y by sy.
+
+    The angle with the largest cosine (law of cosines) is the smallest, so one
+    arccos gives the same value as the smallest of the three.
+    """
+    ax = ca * sx
+    ay = -ra * sy
+    bx = cb * sx
+    by = -rb * sy
+    cx = cc * sx
+    cy = -rc * sy
+    la = np.hypot(bx - cx, by - cy)
+    lb = np.hypot(ax - cx, ay - cy)
+    lc = np.hypot(ax - bx, ay - by)
+    if la == 0.0 or lb == 0.0 or lc == 0.0:
+        return 0.0
+    c0 = (lb * lb + lc * lc - la * la) / (2.0 * lb * lc)
+    c1 = (la * la + lc * lc - lb * lb) / (2.0 * la * lc)
+    c2 = (la * la + lb * lb - lc * lc) / (2.0 * la * lb)
+    cosv = max(c0, max(c1, c2))
+    return np.arccos(min(1.0, max(-1.0, cosv)))
+
+
+@helper
+def exact_scan(z, zs, ncols, r0, c0, r1, c1, r2, c2):
+    """The evaluator's own arithmetic over one triangle: (max error, flat index of
+    the worst sample or -1). Samples where ``zs`` is NaN do not count."""
+    za = z[r0 * ncols + c0]
+    zb = z[r1 * ncols + c1]
+    zc = z[r2 * ncols + c2]
+    r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area == 0:
+        return 0.0, -1
+    rmin = min(r0, min(r1, r2))
+    rmax = max(r0, max(r1, r2))
+    cmin0 = min(c0, min(c1, c2))
+    cmax0 = max(c0, max(c1, c2))
+    best = 0.0
+    worst = -1
+    for r in range(rmin, rmax + 1):
+        a0 = sg * (r2 - r1)
+        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
+        a1 = sg * (r0 - r2)
+        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
+        a2 = sg * (r1 - r0)
+        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+        lo, hi = _span(a0, b0, cmin0, cmax0)
+        lo, hi = _span(a1, b1, lo, hi)
+        lo, hi = _span(a2, b2, lo, hi)
+        base = r * ncols
+        for c in range(lo, hi + 1):
+            v = zs[base + c]
+            if v != v:
+                continue
+            e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, a0 * c + b0, a1 * c + b1,
+                            a2 * c + b2, area, r, c) - v)
+            if e > best:
+                best = e
+                worst = base + c
+    return best, worst
+
+
+@helper
+def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
+    """Largest vertical error over the samples a triangle covers (edges included).
+
+    Returns (error, flat index of the worst sample or -1). The error is within
+    ``delta`` of the evaluator's, and on the same side of ``bound`` as the
+    evaluator's: a triangle close to the bound is scanned again exactly. The
+    scan stops once the error is surely above ``stop`` (it then returns an
+    error above ``stop``, not the maximum). Rows are walked edge by edge with
+    integer steps; the height is the plane through the vertices, in the
+    evaluator's vertex order.
+    """
+    ra = np.int64(ra)
+    ca = np.int64(ca)
+    rb = np.int64(rb)
+    cb = np.int64(cb)
+    rc = np.int64(rc)
+    cc = np.int64(cc)
+    za = z[ra * ncols + ca]
+    zb = z[rb * ncols + cb]
+    zc = z[rc * ncols + cc]
+    r0, c0, z0, r1, c1, z1, r2, c2, z2 = _sort3(ra, ca, za, rb, cb, zb, rc, cc, zc)
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area == 0:
+        return 0.0, -1
+    inv = 1.0 / area
+    g1 = (z1 - z0) * inv
+    g2 = (z2 - z0) * inv
+    a1 = sg * (r0 - r2)
+    a2 = sg * (r1 - r0)
+    a1f = float(a1)
+    a2f = float(a2)
+    stop_hi = stop + delta
+    # the same three vertices sorted by row for the edge walk: t(op), m(iddle), b(ottom)
+    rt, ct, rm, cm, rbt, cbt = r0, c0, r1, c1, r2, c2
+    if rm < rt:
+        rt, ct, rm, cm = rm, cm, rt, ct
+    if rbt < rm:
+        rm, cm, rbt, cbt = rbt, cbt, rm, cm
+        if rm < rt:
+            rt, ct, rm, cm = rm, cm, rt, ct
+    # which side of the long edge t->b the middle vertex lies on
+    cross = (cm - ct) * (rbt - rt) - (cbt - ct) * (rm - rt)
+    long_left = cross > 0
+    # long edge walker: x(r) = ct + (r - rt) * ldc / ldr, as q + rem / ldr
+    ldr = rbt - rt
+    ldc = cbt - ct
+    lqd = ldc // ldr
+    lrd = ldc - lqd * ldr
+    lq = np.int64(0)
+    lrem = np.int64(0)
+    # chain walker: t->m first (unless t and m share a row), then m->b
+    if rm > rt:
+        hr0, hc0, hdr, hdc = rt, ct, rm - rt, cm - ct
+    else:
+        hr0, hc0, hdr, hdc = rm, cm, rbt - rm, cbt - cm
+    hqd = hdc // hdr
+    hrd = hdc - hqd * hdr
+    hq = np.int64(0)
+    hrem = np.int64(0)
+    best = 0.0
+    worst = -1
+    for r in range(rt, rbt + 1):
+        if r == rm and rm > rt and rm < rbt:
+            hr0, hc0, hdr, hdc = rm, cm, rbt - rm, cbt - cm
+            hqd = hdc // hdr
+            hrd = hdc - hqd * hdr
+            hq = 0
+            hrem = 0
+        lf = ct + lq
+        lc_ = lf + (1 if lrem > 0 else 0)
+        hf = hc0 + hq
+        hc_ = hf + (1 if hrem > 0 else 0)
+        if long_left:
+            lo = lc_
+            hi = hf
+        else:
+            lo = hc_
+            hi = lf
+        if lo <= hi:
+            w1 = a1 * lo + sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
+            w2 = a2 * lo + sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+            f1 = float(w1)
+            f2 = float(w2)
+            base = r * ncols
+            for c in range(lo, hi + 1):
+                e = abs(z0 + f1 * g1 + f2 * g2 - zs[base + c])
+                if e > best:
+                    best = e
+                    worst = base + c
+                    if best > stop_hi:
+                        return best, worst
+                f1 += a1f
+                f2 += a2f
+        lq += lqd
+        lrem += lrd
+        if lrem >= ldr:
+            lq += 1
+            lrem -= ldr
+        hq += hqd
+        hrem += hrd
+        if hrem >= hdr:
+            hq += 1
+            hrem -= hdr
+    if best > delta and (best > bound + delta or best <= bound - delta):
+        return best, worst
+    # close to the bound, or to no error at all (flat data, where exact ties
+    # are common): the evaluator's arithmetic decides
+    return exact_scan(z, zs, ncols, ra, ca, rb, cb, rc, cc)
