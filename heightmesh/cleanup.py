@@ -8,15 +8,20 @@ bound, for ``--max-triangles`` (docs/method.md, "Clean-up").
 from __future__ import annotations
 
 import numpy as np
+from numba import prange
 from .jit import helper, kernel
 
 from .geometry import orient
-from .halfedge import NLIVE, NT, NV, TA, TSTAMP, VC, VHE, VR, removable_star, star
+from .halfedge import (
+    MAXPOLY, NFREE, NLIVE, NT, NV, NVLIVE, TA, TSTAMP, VC, VHE, VR, org, prv, removable_star, star,
+    twin,
+)
 from .removal import MIN_ERROR, REGULAR, new_cache, new_scratch, remove_vertex, triangulate_hole
 from .swap import lower_error_swaps, swap
 
 INF = np.inf
-CACHE_BITS = 16
+CACHE_BITS = 0
+TILED = True
 
 
 @helper(inline="always")
@@ -135,42 +140,55 @@ def _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, limit, hbound, cache)
                             terr_t, worst_t, limit, hbound, cache, pr, pc, zv)
 
 
-@kernel
-def _decimate(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, since, sx, sy,
-              max_live, hole_mode, hbound, cache_bits):
-    """Greedy bound-keeping vertex removal: the vertex whose hole can be filled
-    with the smallest maximum error goes first; its neighbours are costed again
-    when their turn comes. The hole gets ``hole_mode``'s fill (docs/method.md).
+DEFERRED = 1  # a vertex's status: popped in a tile whose bounds its removal would cross
 
-    Only vertices of triangles made at epoch ``since`` or later are candidates
-    at the start (0: all): elsewhere nothing changed since the last pass.
-    ``max_live`` > 0 stops once at most that many triangles are left.
-    """
-    nv = cnt[NV]
-    scratch = new_scratch()
-    cache = new_cache(cache_bits)
+
+@helper
+def _inside(VI, u, box):
+    r = VI[u, VR]
+    c = VI[u, VC]
+    return box[0] <= r and r < box[1] and box[2] <= c and c < box[3]
+
+
+@helper
+def _local(TI, VI, v, ring, tris, k, closed, box):
+    """Whether removing v reads and writes only inside ``box``: its ring and the
+    far vertex of every triangle across its ring lie in it."""
+    for q in range(k):
+        if not _inside(VI, ring[q], box):
+            return False
+    nt = k if closed else k - 1
+    for q in range(nt):
+        t = tris[q]
+        for kk in range(3):
+            if TI[t, kk] != v and TI[t, (kk + 1) % 3] != v:
+                f = twin(TI, 4 * t + kk)
+                if f >= 0 and not _inside(VI, org(TI, prv(f)), box):
+                    return False
+    return True
+
+
+@helper
+def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy, max_live,
+            hole_mode, hbound, cands, key, pos, heap, hc, dirty, status, box, scratch, cache):
+    """Greedy bound-keeping vertex removal over the candidates ``cands``: the
+    vertex whose hole can be filled with the smallest maximum error goes first;
+    its neighbours are costed again when their turn comes. With a ``box``
+    (rows box[0]:box[1], cols box[2]:box[3]; box[0] < 0 for none), a vertex
+    whose removal would reach outside it is left for later (status DEFERRED).
+    ``max_live`` > 0 stops once at most that many triangles are left."""
     ring = scratch[0]
     tris = scratch[1]
-    key = np.full(nv, INF)
-    heap = np.zeros(nv, np.int32)
-    pos = np.full(nv, -1, np.int32)
-    hc = np.zeros(1, np.int64)
-    touched = np.zeros(nv, np.uint8)
-    for t in range(cnt[NT]):
-        if TI[t, TA] >= 0 and TI[t, TSTAMP] >= since:
-            touched[TI[t, 0]] = 1
-            touched[TI[t, 1]] = 1
-            touched[TI[t, 2]] = 1
-    for v in range(nv):
-        if VI[v, VHE] < 0 or fixed[v] or touched[v] == 0:
-            continue
+    nbr = scratch[8][3]
+    boxed = box[0] >= 0
+    hc[0] = 0
+    for i in range(cands.shape[0]):
+        v = cands[i]
         c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
         if c <= bound and c < INF:
             key[v] = c
             _vpush(key, heap, pos, hc, v)
     removed = 0
-    nbr = np.empty(ring.shape[0], np.int64)
-    dirty = np.zeros(nv, np.uint8)
     while hc[0] > 0:
         if max_live > 0 and cnt[NLIVE] <= max_live:
             break
@@ -186,11 +204,15 @@ def _decimate(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, s
         k, closed = star(TI, VI, v, ring, tris)
         if k < 3:
             continue
+        if boxed and not _local(TI, VI, v, ring, tris, k, closed, box):
+            status[v] = DEFERRED
+            continue
         for q in range(k):
             nbr[q] = ring[q]
         if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, hole_mode,
                          sx, sy, hbound, scratch, cache):
             removed += 1
+            status[v] = 0
             for q in range(k):
                 w = nbr[q]
                 if fixed[w] or VI[w, VHE] < 0:
@@ -199,16 +221,143 @@ def _decimate(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, s
                     dirty[w] = 1
                 else:
                     # not queued (it was too costly): its new star may allow it
-                    c = _removal_cost(z, zs, ncols, delta, TI, VI, w, scratch, bound, hbound, cache)
+                    c = _removal_cost(z, zs, ncols, delta, TI, VI, w, scratch, bound, hbound,
+                                      cache)
                     if c <= bound and c < INF:
                         key[w] = c
                         _vpush(key, heap, pos, hc, w)
     return removed
 
 
-def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int = REGULAR) -> int:
-    return int(_decimate(*hm.mesh_args(), float(bound), hm.fixed, int(since), hm.sx, hm.sy,
-                         int(max_live), int(hole_mode), hm.bound, CACHE_BITS))
+@kernel
+def _touched(TI, VI, cnt, fixed, since):
+    """Live, non-fixed vertices of triangles made at epoch ``since`` or later."""
+    nv = cnt[NV]
+    touched = np.zeros(nv, np.uint8)
+    for t in range(cnt[NT]):
+        if TI[t, TA] >= 0 and TI[t, TSTAMP] >= since:
+            touched[TI[t, 0]] = 1
+            touched[TI[t, 1]] = 1
+            touched[TI[t, 2]] = 1
+    n = 0
+    for v in range(nv):
+        if touched[v] and VI[v, VHE] >= 0 and not fixed[v]:
+            n += 1
+    out = np.empty(n, np.int64)
+    n = 0
+    for v in range(nv):
+        if touched[v] and VI[v, VHE] >= 0 and not fixed[v]:
+            out[n] = v
+            n += 1
+    return out
+
+
+@kernel
+def _decimate(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
+              max_live, hole_mode, hbound, cache_bits, cands):
+    """:func:`_greedy` over the whole mesh."""
+    nv = cnt[NV]
+    scratch = new_scratch()
+    cache = new_cache(cache_bits)
+    key = np.full(nv, INF)
+    heap = np.zeros(nv, np.int32)
+    pos = np.full(nv, -1, np.int32)
+    hc = np.zeros(1, np.int64)
+    dirty = np.zeros(nv, np.uint8)
+    status = np.zeros(nv, np.uint8)
+    box = np.full(4, -1, np.int64)
+    return _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
+                   max_live, hole_mode, hbound, cands, key, pos, heap, hc, dirty, status, box,
+                   scratch, cache)
+
+
+@kernel(parallel=True)
+def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
+                hole_mode, hbound, cands, tile, tstart, tiles, boxes, status):
+    """:func:`_greedy` in each tile of ``tiles`` (their vertices never meet, so the
+    order they run in cannot change the result); a removal reaching out of its
+    tile is deferred. Triangle slots are recycled within a tile; the freed ones
+    and the counters are merged in tile order afterwards."""
+    nv = cnt[NV]
+    key = np.full(nv, INF)
+    pos = np.full(nv, -1, np.int32)
+    dirty = np.zeros(nv, np.uint8)
+    heap = np.zeros(cands.shape[0] + 1, np.int32)
+    nt = tiles.shape[0]
+    counts = np.zeros((nt, 4), np.int64)
+    gfree = np.empty(2 * cands.shape[0] + 2 * MAXPOLY * (tstart.shape[0] + 1), np.int32)
+    for it in prange(nt):
+        ti = tiles[it]
+        a = tstart[ti]
+        b = tstart[ti + 1]
+        if b <= a:
+            continue
+        scratch = new_scratch()
+        cache = new_cache(0)
+        f0 = 2 * a + 2 * MAXPOLY * ti
+        lfree = gfree[f0:f0 + 2 * (b - a) + 2 * MAXPOLY]
+        lcnt = cnt.copy()
+        lcnt[NFREE] = 0
+        lcnt[NLIVE] = 0
+        lcnt[NVLIVE] = 0
+        hc = np.zeros(1, np.int64)
+        counts[it, 3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed,
+                                sx, sy, 0, hole_mode, hbound, cands[a:b], key, pos, heap[a:b + 1],
+                                hc, dirty, status, boxes[ti], scratch, cache)
+        counts[it, 0] = lcnt[NLIVE]
+        counts[it, 1] = lcnt[NVLIVE]
+        counts[it, 2] = lcnt[NFREE]
+    removed = 0
+    for it in range(nt):
+        ti = tiles[it]
+        cnt[NLIVE] += counts[it, 0]
+        cnt[NVLIVE] += counts[it, 1]
+        removed += counts[it, 3]
+        f0 = 2 * tstart[ti] + 2 * MAXPOLY * ti
+        for i in range(counts[it, 2]):
+            free[cnt[NFREE]] = gfree[f0 + i]
+            cnt[NFREE] += 1
+    return removed
+
+
+TILE = 64  # samples a side of the tiles the clean-up runs in (fixed: results do not
+# depend on how many threads run them)
+
+
+def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int = REGULAR,
+             tiled: bool = False) -> int:
+    cands = _touched(hm.TI, hm.VI, hm.cnt, hm.fixed, int(since))
+    if not tiled or max_live:
+        return int(_decimate(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live),
+                             int(hole_mode), hm.bound, CACHE_BITS, cands))
+    nv = int(hm.cnt[NV])
+    status = np.zeros(nv, np.uint8)
+    removed = 0
+    for shift in (0, TILE // 2):
+        r = hm.VI[cands, VR].astype(np.int64) + shift
+        c = hm.VI[cands, VC].astype(np.int64) + shift
+        ntr = (hm.nrows + shift) // TILE + 1
+        ntc = (hm.ncols + shift) // TILE + 1
+        tid = (r // TILE) * ntc + c // TILE
+        order = np.argsort(tid, kind="stable")
+        cs = cands[order]
+        tstart = np.searchsorted(tid[order], np.arange(ntr * ntc + 1))
+        ti, tj = np.divmod(np.arange(ntr * ntc), ntc)
+        boxes = np.stack([ti * TILE - shift, (ti + 1) * TILE - shift,
+                          tj * TILE - shift, (tj + 1) * TILE - shift], axis=1).astype(np.int64)
+        for color in range(4):
+            tiles = np.flatnonzero((ti % 2) * 2 + (tj % 2) == color).astype(np.int64)
+            removed += int(_tile_phase(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy,
+                                       int(hole_mode), hm.bound, cs, tid, tstart, tiles, boxes,
+                                       status))
+        cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
+        status[:] = 0
+        if not len(cands):
+            break
+    if len(cands):
+        removed += int(_decimate(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, 0,
+                                 int(hole_mode), hm.bound, CACHE_BITS, cands))
+    return removed
 
 
 def clean_up(hm, bound: float, alpha: float, rounds: int = 2) -> None:
@@ -216,7 +365,7 @@ def clean_up(hm, bound: float, alpha: float, rounds: int = 2) -> None:
     since = 0
     for first in [True] + [False] * rounds:
         changed = hm.new_epoch()  # what this decimation makes
-        decimate(hm, bound, since)
+        decimate(hm, bound, since, tiled=TILED)
         since = hm.new_epoch()  # what the flips make is looked at next
         # flips only where the last pass changed the mesh (elsewhere they
         # were tried already, or this is the first pass: try everywhere)

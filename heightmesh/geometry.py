@@ -58,9 +58,9 @@ def min_angle(ra, ca, rb, cb, rc, cc, sx, sy):
     by = -rb * sy
     cx = cc * sx
     cy = -rc * sy
-    la = np.hypot(bx - cx, by - cy)
-    lb = np.hypot(ax - cx, ay - cy)
-    lc = np.hypot(ax - bx, ay - by)
+    la = np.sqrt((bx - cx) ** 2 + (by - cy) ** 2)
+    lb = np.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
+    lc = np.sqrt((ax - bx) ** 2 + (ay - by) ** 2)
     if la == 0.0 or lb == 0.0 or lc == 0.0:
         return 0.0
     c0 = (lb * lb + lc * lc - la * la) / (2.0 * lb * lc)
@@ -214,8 +214,10 @@ def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
         if hrem >= hdr:
             hq += 1
             hrem -= hdr
-    if best > delta and (best > bound + delta or best <= bound - delta):
+    if (best > delta or (g1 == 0.0 and g2 == 0.0)) and (best > bound + delta
+                                                        or best <= bound - delta):
         return best, worst
-    # close to the bound, or to no error at all (flat data, where exact ties
-    # are common): the evaluator's arithmetic decides
+    # close to the bound, or to no error on a sloping triangle (ties there are
+    # common on quantised data): the evaluator's arithmetic decides (on a level
+    # triangle the plane is exact already)
     return exact_scan(z, zs, ncols, ra, ca, rb, cb, rc, cc)

@@ -143,6 +143,25 @@ class _Announce(event.Listener):
 event.register("numba:compile", _Announce())
 
 
+def use_cores() -> int:
+    """Run parallel kernels on the cores this process may use (os.sched_getaffinity:
+    a Dask worker pinned to one core gets one thread); NUMBA_NUM_THREADS overrides."""
+    if "NUMBA_NUM_THREADS" not in os.environ:
+        try:
+            n = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            n = os.cpu_count() or 1
+        numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    return numba.get_num_threads()
+
+
+# numba's own pool: its threads sleep between parallel loops (OpenMP's spin and
+# took CPU from the serial parts and from other processes)
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
+use_cores()
+
+
 def kernel(fn=None, **kw):
     """An entry point: cached on disk (in memory when no folder is writable)."""
     if fn is None:

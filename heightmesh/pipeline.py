@@ -263,6 +263,27 @@ def _summary(final: GridMesh, prep: Analysed, region: np.ndarray | None):
     return emap, summary
 
 
+def _without_gc(fn):
+    """Python's cycle collector stays off while a mesh is made: the run creates no
+    cycles, and each kernel call's small objects made it scan the whole heap
+    (5 % of the level loop's time under perf)."""
+    import functools
+    import gc
+
+    @functools.wraps(fn)
+    def run(*args, **kw):
+        was = gc.isenabled()
+        gc.disable()
+        try:
+            return fn(*args, **kw)
+        finally:
+            if was:
+                gc.enable()
+
+    return run
+
+
+@_without_gc
 def mesh(
     field: HeightField,
     options: MeshOptions | None = None,

@@ -34,7 +34,7 @@ def new_scratch():
             np.empty((MAXPOLY, MAXPOLY), np.float64), np.empty((MAXPOLY, MAXPOLY), np.int64),
             np.empty((MAXPOLY, MAXPOLY), np.float64), np.empty((MAXPOLY, MAXPOLY), np.int64),
             np.empty((MAXPOLY, 3), np.int64), np.empty((MAXPOLY, MAXPOLY), np.int64),
-            np.empty((3, MAXPOLY), np.int64), np.empty((2, 2 * MAXPOLY), np.int64))
+            np.empty((4, MAXPOLY), np.int64), np.empty((2, 2 * MAXPOLY), np.int64))
 
 
 @helper

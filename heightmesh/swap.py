@@ -32,7 +32,7 @@ def _scan2(z, zs, ncols, delta, VI, a, b, c, d, hbound, stop):
 
 @helper
 def _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2):
-    """Flip half-edge e whose new triangles were scanned already."""
+    """Flip half-edge e whose new triangles were scanned already; returns them."""
     g = flip(TI, VI, free, cnt, e)
     t1 = g >> 2
     t2 = twin(TI, g) >> 2
@@ -40,6 +40,18 @@ def _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2):
     TI[t1, TWORST] = w1
     terr[t2] = e2
     TI[t2, TWORST] = w2
+    return t1, t2
+
+
+@helper
+def _angle(TI, VI, ang, t, sx, sy):
+    """Triangle t's smallest angle, through the pass's cache."""
+    if ang[t] < 0.0:
+        a = TI[t, 0]
+        b = TI[t, 1]
+        c = TI[t, 2]
+        ang[t] = min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC], sx, sy)
+    return ang[t]
 
 
 @kernel
@@ -54,6 +66,7 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
     quad nothing touched since the last pass failed the test then and still does.
     """
     total = 0
+    ang = np.full(cnt[NT], -1.0)  # each triangle's smallest angle, once known
     for _ in range(rounds):
         nflip = 0
         nt = cnt[NT]
@@ -73,16 +86,12 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
                 if not convex(TI, VI, e):
                     continue
                 a, b, c, d = quad(TI, e)
-                th_b = min(
-                    min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC],
-                              sx, sy),
-                    min_angle(VI[b, VR], VI[b, VC], VI[a, VR], VI[a, VC], VI[d, VR], VI[d, VC],
-                              sx, sy))
-                th_a = min(
-                    min_angle(VI[c, VR], VI[c, VC], VI[a, VR], VI[a, VC], VI[d, VR], VI[d, VC],
-                              sx, sy),
-                    min_angle(VI[d, VR], VI[d, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC],
-                              sx, sy))
+                th_b = min(_angle(TI, VI, ang, t, sx, sy), _angle(TI, VI, ang, u, sx, sy))
+                an1 = min_angle(VI[c, VR], VI[c, VC], VI[a, VR], VI[a, VC], VI[d, VR], VI[d, VC],
+                                sx, sy)
+                an2 = min_angle(VI[d, VR], VI[d, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC],
+                                sx, sy)
+                th_a = min(an1, an2)
                 eb = max(terr[t], terr[u])
                 r_th = RATIO_CAP if th_b <= 0.0 else min(th_a / th_b, RATIO_CAP)
                 # the largest error after the swap that can still give xi > 1:
@@ -109,7 +118,9 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
                     r_eps = min(eb / ea, RATIO_CAP)
                 xi = alpha * r_th + (1.0 - alpha) * r_eps
                 if xi > 1.0 + XI_EPS:
-                    _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2)
+                    t1, t2 = _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2)
+                    ang[t1] = an1
+                    ang[t2] = an2
                     nflip += 1
                     break
         total += nflip
