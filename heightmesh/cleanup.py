@@ -7,8 +7,9 @@ bound, for ``--max-triangles`` (docs/method.md, "Clean-up").
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
-from numba import prange
+from numba import njit, prange
 from .jit import helper, kernel
 
 from .geometry import orient
@@ -174,13 +175,13 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
     """Greedy bound-keeping vertex removal over the candidates ``cands``: the
     vertex whose hole can be filled with the smallest maximum error goes first;
     its neighbours are costed again when their turn comes. With a ``box``
-    (rows box[0]:box[1], cols box[2]:box[3]; box[0] < 0 for none), a vertex
+    (rows box[0]:box[1], cols box[2]:box[3]; an empty box for none), a vertex
     whose removal would reach outside it is left for later (status DEFERRED).
     ``max_live`` > 0 stops once at most that many triangles are left."""
     ring = scratch[0]
     tris = scratch[1]
     nbr = scratch[8][3]
-    boxed = box[0] >= 0
+    boxed = box[0] < box[1]  # (a shifted tile grid has boxes from negative rows)
     hc[0] = 0
     for i in range(cands.shape[0]):
         v = cands[i]
@@ -271,56 +272,71 @@ def _decimate(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, s
                    scratch, cache)
 
 
+@njit
+def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, hole_mode, hbound,
+          cands, tstart, vstart, ti, boxes, status, key, pos, dirty, heap, gfree, counts):
+    """One tile of :func:`_tile_phase`, with its own work arrays and counters."""
+    a = tstart[ti]
+    b = tstart[ti + 1]
+    if b <= a:
+        return
+    h0 = vstart[ti]
+    h1 = vstart[ti + 1]
+    scratch = new_scratch()
+    cache = new_cache(0)
+    f0 = 2 * h0 + 2 * MAXPOLY * ti
+    lfree = gfree[f0:f0 + 2 * (h1 - h0) + 2 * MAXPOLY]
+    lcnt = cnt.copy()
+    lcnt[NFREE] = 0
+    lcnt[NLIVE] = 0
+    lcnt[NVLIVE] = 0
+    hc = np.zeros(1, np.int64)
+    counts[3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed, sx, sy,
+                        0, hole_mode, hbound, cands[a:b], key, pos, heap[h0:h1], hc, dirty, status,
+                        boxes[ti], scratch, cache)
+    counts[0] = lcnt[NLIVE]
+    counts[1] = lcnt[NVLIVE]
+    counts[2] = lcnt[NFREE]
+
+
 @kernel(parallel=True)
 def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-                hole_mode, hbound, cands, tile, tstart, tiles, boxes, status):
+                hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status):
     """:func:`_greedy` in each tile of ``tiles`` (their vertices never meet, so the
     order they run in cannot change the result); a removal reaching out of its
-    tile is deferred. Triangle slots are recycled within a tile; the freed ones
-    and the counters are merged in tile order afterwards."""
+    tile is deferred. The candidates of tile i are cands[tstart[i]:tstart[i+1]];
+    vstart[i+1] - vstart[i] vertices live in it (what its queue and its freed
+    slots are sized by). Triangle slots are recycled within a tile; the freed
+    ones and the counters are merged in tile order afterwards."""
     nv = cnt[NV]
     key = np.full(nv, INF)
     pos = np.full(nv, -1, np.int32)
     dirty = np.zeros(nv, np.uint8)
-    heap = np.zeros(cands.shape[0] + 1, np.int32)
+    nall = vstart[vstart.shape[0] - 1]
+    heap = np.zeros(nall + 1, np.int32)
     nt = tiles.shape[0]
     counts = np.zeros((nt, 4), np.int64)
-    gfree = np.empty(2 * cands.shape[0] + 2 * MAXPOLY * (tstart.shape[0] + 1), np.int32)
+    gfree = np.empty(2 * nall + 2 * MAXPOLY * (vstart.shape[0] + 1), np.int32)
     for it in prange(nt):
-        ti = tiles[it]
-        a = tstart[ti]
-        b = tstart[ti + 1]
-        if b <= a:
-            continue
-        scratch = new_scratch()
-        cache = new_cache(0)
-        f0 = 2 * a + 2 * MAXPOLY * ti
-        lfree = gfree[f0:f0 + 2 * (b - a) + 2 * MAXPOLY]
-        lcnt = cnt.copy()
-        lcnt[NFREE] = 0
-        lcnt[NLIVE] = 0
-        lcnt[NVLIVE] = 0
-        hc = np.zeros(1, np.int64)
-        counts[it, 3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed,
-                                sx, sy, 0, hole_mode, hbound, cands[a:b], key, pos, heap[a:b + 1],
-                                hc, dirty, status, boxes[ti], scratch, cache)
-        counts[it, 0] = lcnt[NLIVE]
-        counts[it, 1] = lcnt[NVLIVE]
-        counts[it, 2] = lcnt[NFREE]
+        # the body is a function: numba hoists array allocations written in a
+        # prange loop out of it, which would share them between threads
+        _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, hole_mode,
+              hbound, cands, tstart, vstart, tiles[it], boxes, status, key, pos, dirty, heap,
+              gfree, counts[it])
     removed = 0
     for it in range(nt):
         ti = tiles[it]
         cnt[NLIVE] += counts[it, 0]
         cnt[NVLIVE] += counts[it, 1]
         removed += counts[it, 3]
-        f0 = 2 * tstart[ti] + 2 * MAXPOLY * ti
+        f0 = 2 * vstart[ti] + 2 * MAXPOLY * ti
         for i in range(counts[it, 2]):
             free[cnt[NFREE]] = gfree[f0 + i]
             cnt[NFREE] += 1
     return removed
 
 
-TILE = 64  # samples a side of the tiles the clean-up runs in (fixed: results do not
+TILE = 32  # samples a side of the tiles the clean-up runs in (fixed: results do not
 # depend on how many threads run them)
 
 
@@ -333,23 +349,35 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
     nv = int(hm.cnt[NV])
     status = np.zeros(nv, np.uint8)
     removed = 0
+    live = np.flatnonzero(hm.VI[:nv, VHE] >= 0)
     for shift in (0, TILE // 2):
-        r = hm.VI[cands, VR].astype(np.int64) + shift
-        c = hm.VI[cands, VC].astype(np.int64) + shift
         ntr = (hm.nrows + shift) // TILE + 1
         ntc = (hm.ncols + shift) // TILE + 1
-        tid = (r // TILE) * ntc + c // TILE
+
+        def tile_of(v):
+            return (((hm.VI[v, VR].astype(np.int64) + shift) // TILE) * ntc
+                    + (hm.VI[v, VC].astype(np.int64) + shift) // TILE)
+
+        tid = tile_of(cands)
         order = np.argsort(tid, kind="stable")
         cs = cands[order]
         tstart = np.searchsorted(tid[order], np.arange(ntr * ntc + 1))
+        vstart = np.concatenate([[0], np.cumsum(np.bincount(tile_of(live),
+                                                            minlength=ntr * ntc))])
         ti, tj = np.divmod(np.arange(ntr * ntc), ntc)
         boxes = np.stack([ti * TILE - shift, (ti + 1) * TILE - shift,
                           tj * TILE - shift, (tj + 1) * TILE - shift], axis=1).astype(np.int64)
+        work = np.diff(tstart)
+        nth = max(1, numba.get_num_threads())
         for color in range(4):
-            tiles = np.flatnonzero((ti % 2) * 2 + (tj % 2) == color).astype(np.int64)
+            tiles = np.flatnonzero(((ti % 2) * 2 + (tj % 2) == color) & (work > 0))
+            # each thread runs a contiguous share of the loop: deal the tiles out by
+            # size so the shares match (only the timing depends on this)
+            tiles = tiles[np.argsort(-work[tiles], kind="stable")]
+            tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
             removed += int(_tile_phase(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy,
-                                       int(hole_mode), hm.bound, cs, tid, tstart, tiles, boxes,
-                                       status))
+                                       int(hole_mode), hm.bound, cs, tstart, vstart, tiles,
+                                       boxes, status))
         cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
         status[:] = 0
         if not len(cands):

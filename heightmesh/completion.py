@@ -12,7 +12,7 @@ from .jit import helper, kernel
 
 from .geometry import incircle
 from .halfedge import (
-    NFREE, NHEAP, NT, NV, TA, TWORST, VC, VR, add_vertex, convex, flip, heap_push,
+    NFREE, NHEAP, NREFUSED, NT, NV, TA, TWORST, VC, VR, add_vertex, convex, flip, heap_push,
     heap_remove, kill_tri, locate, org, prv, set_error, split_edge, split_triangle, twin,
 )
 
@@ -95,10 +95,12 @@ def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, heap, hpos, fix
             heap_remove(terr, heap, hpos, cnt, t)  # cannot happen in a valid state
             continue
         e = 4 * t + k
-        if on == 1 and fixed[org(TI, e)] and fixed[org(TI, e + 1 if k != 2 else e - 2)]:
-            # an edge between two fixed vertices stays whole; a border within the
-            # bound never asks for it (docs/method.md, "Fixed vertices")
+        if (on == 1 and twin(TI, e) < 0 and fixed[org(TI, e)]
+                and fixed[org(TI, e + 1 if k != 2 else e - 2)]):
+            # a border edge between two fixed vertices stays whole; a border
+            # within the bound never asks for it (docs/method.md, "Fixed vertices")
             heap_remove(terr, heap, hpos, cnt, t)
+            cnt[NREFUSED] += 1
             continue
         v = add_vertex(VI, vid, cnt, ncols, r, c)
         npend = 0
@@ -158,8 +160,9 @@ def _queue(TI, terr, cnt, heap, hpos, bound):
 def complete(hm, bound: float) -> None:
     """Insert worst samples into ``hm`` until every sample is within ``bound``.
 
-    The cached errors must be exact against ``bound`` (``hm.bound``); the
-    queue lives only as long as this call.
+    The cached errors are made exact against ``bound`` first if they are not;
+    the queue lives only as long as this call. Raises RuntimeError if the bound
+    could only be met by splitting a border edge between two fixed vertices.
     """
     bound = float(bound)
     if bound != hm.bound:
@@ -167,16 +170,25 @@ def complete(hm, bound: float) -> None:
     heap = np.zeros(len(hm.TI), np.int32)
     hpos = np.full(len(hm.TI), -1, np.int32)
     _queue(hm.TI, hm.terr, hm.cnt, heap, hpos, bound)
+    hm.cnt[NREFUSED] = 0
     while True:
         rc = _complete(*hm.mesh_args(), heap, hpos, hm.fixed, bound)
         if rc != GROW:
-            return
+            break
         hm.ensure(64, len(hm.TI) // 2)
         heap = _grown(heap, len(hm.TI), 0)
         hpos = _grown(hpos, len(hm.TI), -1)
+    _refused(hm, bound)
 
 
 def _grown(a, n, fill):
     out = np.full(n, fill, a.dtype)
     out[: len(a)] = a
     return out
+
+
+def _refused(hm, bound):
+    n = int(hm.cnt[NREFUSED])
+    if n:
+        raise RuntimeError(f"the bound {bound:g} needs {n} split(s) of border edges between "
+                           "fixed vertices: the fixed border is not within the bound")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from .jit import helper, kernel
 
+from .evaluation import _interp, _setup, _span
 from .geometry import orient, scan, scan_delta
 
 # a triangle's record TI[t]: its vertices (CCW in (col, -row)), the twins of its
@@ -24,7 +25,7 @@ TREC = 8
 VR, VC, VHE, VDEG = 0, 1, 2, 3
 VREC = 4
 # counters
-NV, NT, NFREE, NLIVE, NVLIVE, EPOCH, NHEAP = 0, 1, 2, 3, 4, 5, 6
+NV, NT, NFREE, NLIVE, NVLIVE, EPOCH, NHEAP, NREFUSED = 0, 1, 2, 3, 4, 5, 6, 7
 NCOUNT = 8
 MAXPOLY = 24  # the largest star a removal takes apart
 
@@ -558,6 +559,89 @@ def _insert_samples(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, flats, bo
     return out
 
 
+@helper
+def _less_rc(VI, a, b):
+    return VI[a, VR] < VI[b, VR] or (VI[a, VR] == VI[b, VR] and VI[a, VC] < VI[b, VC])
+
+
+@kernel
+def _error_stats(z, ncols, TI, VI, cnt):
+    """(samples, max error, sum of squared errors) of the live mesh over the
+    valid samples it covers, each counted once, in the evaluator's arithmetic:
+    a sample on an edge counts for the triangle left of the edge run from its
+    (row, col)-smaller end (or its only triangle), a vertex for itself."""
+    n = np.int64(0)
+    best = 0.0
+    ss = 0.0
+    for t in range(cnt[NT]):
+        if TI[t, TA] < 0:
+            continue
+        # vertex ids in the evaluator's (row, col) order, with which edges t owns
+        x0 = TI[t, 0]
+        x1 = TI[t, 1]
+        x2 = TI[t, 2]
+        own01 = _less_rc(VI, x0, x1) or TI[t, TADJ] < 0
+        own12 = _less_rc(VI, x1, x2) or TI[t, TADJ + 1] < 0
+        own20 = _less_rc(VI, x2, x0) or TI[t, TADJ + 2] < 0
+        # sort (vertex, ownership of the edge opposite it) by (row, col)
+        o0, o1, o2 = own12, own20, own01  # edge opposite x0 is x1-x2, etc.
+        if _less_rc(VI, x1, x0):
+            x0, x1, o0, o1 = x1, x0, o1, o0
+        if _less_rc(VI, x2, x1):
+            x1, x2, o1, o2 = x2, x1, o2, o1
+            if _less_rc(VI, x1, x0):
+                x0, x1, o0, o1 = x1, x0, o1, o0
+        r0 = np.int64(VI[x0, VR])
+        c0 = np.int64(VI[x0, VC])
+        r1 = np.int64(VI[x1, VR])
+        c1 = np.int64(VI[x1, VC])
+        r2 = np.int64(VI[x2, VR])
+        c2 = np.int64(VI[x2, VC])
+        z0 = z[r0 * ncols + c0]
+        z1 = z[r1 * ncols + c1]
+        z2 = z[r2 * ncols + c2]
+        area, sg = _setup(r0, c0, r1, c1, r2, c2)
+        if area == 0:
+            continue
+        rmin = min(r0, min(r1, r2))
+        rmax = max(r0, max(r1, r2))
+        cmin0 = min(c0, min(c1, c2))
+        cmax0 = max(c0, max(c1, c2))
+        for r in range(rmin, rmax + 1):
+            a0 = sg * (r2 - r1)
+            b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
+            a1 = sg * (r0 - r2)
+            b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
+            a2 = sg * (r1 - r0)
+            b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+            lo, hi = _span(a0, b0, cmin0, cmax0)
+            lo, hi = _span(a1, b1, lo, hi)
+            lo, hi = _span(a2, b2, lo, hi)
+            base = r * ncols
+            for c in range(lo, hi + 1):
+                v = z[base + c]
+                if v != v:
+                    continue
+                w0 = a0 * c + b0
+                w1 = a1 * c + b1
+                w2 = a2 * c + b2
+                nz = (w0 == 0) + (w1 == 0) + (w2 == 0)
+                if nz >= 2:
+                    continue  # a vertex: counted below
+                if nz == 1:
+                    if (w0 == 0 and not o0) or (w1 == 0 and not o1) or (w2 == 0 and not o2):
+                        continue
+                e = abs(_interp(z0, z1, z2, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r, c) - v)
+                n += 1
+                ss += e * e
+                if e > best:
+                    best = e
+    for v in range(cnt[NV]):
+        if VI[v, VHE] >= 0:
+            n += 1
+    return n, best, ss
+
+
 @kernel
 def _rescan(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound):
     for t in range(cnt[NT]):
@@ -647,6 +731,15 @@ class HalfEdgeMesh:
         """Indices of the live triangles."""
         nt = int(self.cnt[NT])
         return np.flatnonzero(self.TI[:nt, TA] >= 0)
+
+    def error_stats(self) -> dict:
+        """The live mesh's max and RMS error over the valid samples it covers
+        (``z`` as given, regardless of ``zs``), vertices and triangles, without
+        exporting it: the figures of each level in the report."""
+        n, best, ss = _error_stats(self.z, self.ncols, self.TI, self.VI, self.cnt)
+        return {"vertices": self.vertices, "triangles": self.triangles,
+                "max_error": float(best) if n else 0.0,
+                "rms_error": float(np.sqrt(ss / n)) if n else 0.0}
 
     def max_error(self) -> float:
         """The largest cached triangle error (exact against ``bound``: see the class)."""

@@ -114,7 +114,8 @@ def analyse(field: HeightField, *, levels: int | None = None, wavelet: str | Non
         centred = wavelets.denoise(centred, wavelet=wavelet)
     return Analysed(
         shape=tuple(field.shape), offset=offset, centred=centred,
-        work=_shifted(centred, offset), original=original,
+        # the mesh carries the input's own heights (no copy), the de-noised ones with denoise
+        work=_shifted(centred, offset) if denoise else field, original=original,
         wavelets=wavelets.analyse(centred, levels=levels, wavelet=wavelet),
         suggested=wavelets.suggest(centred), denoise=bool(denoise))
 
@@ -175,17 +176,16 @@ class _LevelLog:
         self.meshes: list[tuple[int, str, GridMesh]] = []
 
     def __call__(self, level: int, stage: str, t_start: float) -> None:
-        from .evaluation import sample_errors
-
-        gm = self.hm.export()
-        ev = sample_errors(gm, self.field).summary()
+        # one pass over the half-edge arrays, no export (a level report was a full
+        # export and evaluation; ``field`` is the heights ``hm`` was built on)
+        ev = self.hm.error_stats()
         self.entries.append({
-            "level": int(level), "stage": stage, "vertices": gm.n_vertices,
-            "triangles": gm.n_triangles, "max_error": ev["max_error"],
+            "level": int(level), "stage": stage, "vertices": ev["vertices"],
+            "triangles": ev["triangles"], "max_error": ev["max_error"],
             "rms_error": ev["rms_error"],
             "seconds": round(float(time.perf_counter() - t_start), 6)})
         if self.keep_meshes:
-            self.meshes.append((int(level), stage, gm))
+            self.meshes.append((int(level), stage, self.hm.export()))
 
 
 def _counted_samples(field: HeightField, region: np.ndarray | None):
@@ -317,7 +317,8 @@ def mesh(
         setattr(opts, k, v)
     opts.validate()
     t_start = time.perf_counter()
-    if analysis is None:
+    own_analysis = analysis is None
+    if own_analysis:
         analysis = analyse(field, levels=opts.levels, wavelet=opts.wavelet, denoise=opts.denoise)
     else:
         analysis.fits(field, opts)
@@ -335,6 +336,10 @@ def mesh(
     log(used.levels - 1, "template", t_mesh)
     refine_levels(hm, analysis.wavelets, used, delta_d=used.delta_d, tau=used.tau,
                   region_flat=region_flat, record=log)
+    if own_analysis:  # the levels were its last use: free it for the completion
+        from dataclasses import replace
+
+        analysis = replace(analysis, wavelets=None)
     if used.max_error is not None:
         _complete(hm, used, log)
     elif used.target_error is not None and (reached := hm.max_error()) > used.target_error:
@@ -345,7 +350,9 @@ def mesh(
     capped = False
     if used.max_triangles is not None and hm.triangles > used.max_triangles:
         capped = _cap(hm, used, log, in_region, warnings)
-    final = hm.export().canonical()
+    final = hm.export()
+    log.hm = hm = None  # the mesh under edit is freed before the final one is sorted
+    final = final.canonical()
     t_mesh = time.perf_counter() - t_mesh
 
     emap, summary = _summary(final, analysis, region)

@@ -67,7 +67,7 @@ def split_point(z, ncols, TI, VI, e):
 
 @kernel
 def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, dominant, scale,
-                delta_d, region, err_gate, bound):
+                delta_d, region, err_gate, bound, fixed):
     """One round of the paper's edge split at one level; returns the number of splits.
 
     A triangle is active when sqrt(e) at the level-m square containing its
@@ -78,8 +78,9 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
     of whose edges has a sample inside splits at its worst sample instead.
     With an error criterion (``err_gate`` >= 0) a triangle already within it
     is not active: the criterion is met there, whatever the detail energy.
-    A triangle takes part in at most one split per round. The caller makes room
-    for the worst case (one vertex and two triangles per triangle).
+    A triangle takes part in at most one split per round; an edge between two
+    ``fixed`` vertices is never split. The caller makes room for the worst case
+    (one vertex and two triangles per triangle).
     """
     ny, nx = energy.shape
     nt = cnt[NT]
@@ -120,6 +121,8 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
             if _gcd(dr, dc) < 2:
                 continue
             splittable = True
+            if fixed[a] and fixed[b]:
+                continue  # an edge between two fixed vertices stays whole
             if f >= 0 and used[f >> 2]:
                 continue
             ln = np.int64(dr) * dr + np.int64(dc) * dc
@@ -181,4 +184,4 @@ def split_round(hm, energy, dominant, scale, delta_d, region_flat, err_gate=-1.0
     # a pass adds at most one vertex and two triangles per triangle (a 1 -> 3 split)
     hm.ensure(nt + 16, 2 * nt + 16)
     return int(_split_pass(*hm.mesh_args(), energy, dominant, float(scale), float(delta_d),
-                           region_flat, float(err_gate), hm.bound))
+                           region_flat, float(err_gate), hm.bound, hm.fixed))

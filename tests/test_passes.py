@@ -293,3 +293,70 @@ def test_fast_scan_is_exact_where_the_bound_is(seed, pts, scale, quantised):
     if exact > 0:  # and one told to stop below it says "above"
         got, _ = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, 0.5 * exact, 0.5 * exact)
         assert got > 0.5 * exact
+
+
+def test_fixed_vertices_stay_and_edges_between_them_stay_whole():
+    # the tiled meshing fixes tile-border vertices: no pass may remove one, and no
+    # pass may split an edge between two of them (the border is within the bound
+    # here, so the completion never needs to)
+    rows, cols = 49, 57
+    y, x = np.mgrid[0:rows, 0:cols]
+    z = fbm(rows, cols, seed=11) * (x * (cols - 1 - x) * y * (rows - 1 - y)) / (cols * rows) ** 2 * 64
+    z[0, :] = z[-1, :] = z[:, 0] = z[:, -1] = 0.0
+    field, ref = refiner_for(z)
+    border = sorted({(r, c) for r in range(0, rows, 8) for c in (0, cols - 1)}
+                    | {(r, c) for c in range(0, cols, 8) for r in (0, rows - 1)}
+                    | {(0, 0), (0, cols - 1), (rows - 1, 0), (rows - 1, cols - 1)})
+    inner = [(24, 20), (10, 40), (30, 30)]
+    pts = border + inner
+    vids = ref.insert_samples([r * cols + c for r, c in pts])
+    assert (vids >= 0).all()
+    ref.fixed[vids] = 1
+    # free vertices inside, so the level split has edges it may split
+    free = [(r, c) for r in range(4, rows - 4, 6) for c in range(4, cols - 4, 6)
+            if (r, c) not in inner]
+    assert (ref.insert_samples([r * cols + c for r, c in free]) >= 0).all()
+    # every triangle active and the finest level's energy huge: splits everywhere
+    energy = np.full((rows, cols), 1e9)
+    dominant = np.ones((rows, cols), np.int8)
+    region = np.ones(z.size, np.uint8)
+    def border_vertices(gm):
+        return {tuple(v) for v in gm.vertices if v[0] in (0, rows - 1) or v[1] in (0, cols - 1)}
+
+    splits = 0
+    for _ in range(4):
+        splits += split_round(ref, energy, dominant, 1.0, 0.0, region)
+        swap(ref, 0.7, rounds=1)
+    assert splits > 100
+    assert border_vertices(ref.export()) == set(border)  # (b) in the level split
+    remove_flat_vertices(ref, 1.0)  # a threshold every vertex passes
+    complete(ref, 0.5)
+    clean_up(ref, 0.5, alpha=0.7)
+    from heightmesh.cleanup import reduce_to
+
+    reduce_to(ref, 2)
+    gm = ref.export()
+    have = {tuple(v) for v in gm.vertices}
+    assert set(pts) <= have  # (a) every fixed vertex is still there
+    # (b) no vertex appeared on the border between the fixed ones
+    assert border_vertices(gm) == set(border)
+    assert_mesh_ok(gm, field)
+    # and without the cap the bound held throughout: the same run, capped at nothing
+    field2, ref2 = refiner_for(z)
+    v2 = ref2.insert_samples([r * cols + c for r, c in pts])
+    ref2.fixed[v2] = 1
+    complete(ref2, 0.5)
+    clean_up(ref2, 0.5, alpha=0.7)
+    gm2 = ref2.export()
+    assert set(pts) <= {tuple(v) for v in gm2.vertices}
+    assert_mesh_ok(gm2, field2, max_error=0.5)
+
+
+def test_completion_refuses_to_split_a_fixed_border_edge():
+    # a border that is not within the bound: the completion says so instead of
+    # splitting an edge between two fixed vertices (or leaving the bound broken)
+    z = fbm(33, 33, seed=4)
+    field, ref = refiner_for(z)
+    ref.fixed[:4] = 1  # the four corners: the border edges run between them
+    with pytest.raises(RuntimeError, match="fixed border"):
+        complete(ref, 0.01)
