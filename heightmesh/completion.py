@@ -13,7 +13,7 @@ from .jit import helper, kernel
 from .geometry import incircle
 from .halfedge import (
     NFREE, NHEAP, NREFUSED, NT, NV, TA, TWORST, VC, VR, add_vertex, convex, flip, heap_push,
-    heap_remove, kill_tri, locate, org, prv, set_error, split_edge, split_triangle, twin,
+    heap_remove, kill_tri, locate, org, prv, set_error, split_edge, split_triangle, twin, walk,
 )
 
 # what a completion run ends with
@@ -145,6 +145,73 @@ def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, heap, hpos, fix
             if terr[u] > bound:
                 heap_push(terr, heap, hpos, cnt, u)
     return DONE
+
+
+@kernel
+def _insert(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, flats, bound, legal):
+    """Insert samples ``flats`` one by one (located by walking), each legalised
+    Delaunay when ``legal``; the caller made room. Returns their vertex ids."""
+    out = np.full(flats.shape[0], -1, np.int64)
+    heap = np.zeros(1, np.int32)
+    hpos = np.full(TI.shape[0], -1, np.int32)
+    pend = np.empty(4 * STACK, np.int32)
+    stack = np.empty(STACK, np.int32)
+    t = -1
+    for i in range(flats.shape[0]):
+        p = flats[i]
+        if vid[p] >= 0:
+            out[i] = vid[p]
+            continue
+        r = p // ncols
+        c = p - r * ncols
+        t = walk(TI, VI, cnt, t, r, c)
+        if t < 0:
+            continue
+        k, on = locate(TI, VI, t, r, c)
+        v = add_vertex(VI, vid, cnt, ncols, r, c)
+        npend = 0
+        if on == 0:
+            t0, t1, t2 = split_triangle(TI, VI, free, cnt, t, v)
+            npend = _pend(hpos, pend, npend, t0)
+            npend = _pend(hpos, pend, npend, t1)
+            npend = _pend(hpos, pend, npend, t2)
+            if legal:
+                for g in (4 * t0, 4 * t1, 4 * t2):
+                    npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack, g)
+        else:
+            t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, 4 * t + k, v)
+            npend = _pend(hpos, pend, npend, t0)
+            npend = _pend(hpos, pend, npend, t1)
+            if t2 >= 0:
+                npend = _pend(hpos, pend, npend, t2)
+                npend = _pend(hpos, pend, npend, t3)
+            if legal:
+                npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack,
+                                  4 * t0 + 2)
+                npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack,
+                                  4 * t1 + 1)
+                if t2 >= 0:
+                    npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack,
+                                      4 * t2 + 2)
+                    npend = _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack,
+                                      4 * t3 + 1)
+        for q in range(npend):
+            u = pend[q]
+            if hpos[u] != PENDING:
+                continue
+            hpos[u] = -1
+            if TI[u, TA] >= 0:
+                set_error(z, zs, ncols, delta, TI, terr, VI, u, bound)
+                t = u
+        out[i] = v
+    return out
+
+
+def insert_samples(hm, flats, legalize: bool = False) -> np.ndarray:
+    """:meth:`HalfEdgeMesh.insert_samples <heightmesh.halfedge.HalfEdgeMesh.insert_samples>`."""
+    flats = np.ascontiguousarray(flats, dtype=np.int64).ravel()
+    hm.ensure(len(flats) + 16, 2 * len(flats) + 16)
+    return _insert(*hm.mesh_args(), flats, hm.bound, bool(legalize))
 
 
 @kernel

@@ -493,70 +493,36 @@ def _build(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, verts, faces, boun
     return bad
 
 
-@kernel
-def _insert_samples(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, flats, bound):
-    """Insert samples as vertices (no legalisation), walking from triangle to
-    triangle to find each; returns their vertex ids (-1 outside the mesh)."""
-    out = np.full(flats.shape[0], -1, np.int64)
-    t = 0
-    while t < cnt[NT] and TI[t, TA] < 0:
-        t += 1
-    for i in range(flats.shape[0]):
-        p = flats[i]
-        if vid[p] >= 0:
-            out[i] = vid[p]
-            continue
-        r = p // ncols
-        c = p - r * ncols
-        if t >= cnt[NT] or TI[t, TA] < 0:
-            t = 0
-            while t < cnt[NT] and TI[t, TA] < 0:
-                t += 1
-        # straight walk; falls back to a full search when it leaves the domain
-        found = -1
-        for _ in range(4 * cnt[NT] + 16):
-            k, on = locate(TI, VI, t, r, c)
-            if on >= 0:
-                found = t
+@helper
+def walk(TI, VI, cnt, t, r, c):
+    """A live triangle holding sample (r, c), walking from triangle t (any
+    live one), or -1 when the sample is outside the mesh."""
+    if t < 0 or t >= cnt[NT] or TI[t, TA] < 0:
+        t = 0
+        while t < cnt[NT] and TI[t, TA] < 0:
+            t += 1
+    for _ in range(4 * cnt[NT] + 16):
+        if t >= cnt[NT]:
+            break
+        if locate(TI, VI, t, r, c)[1] >= 0:
+            return t
+        moved = False
+        for kk in range(3):
+            a = TI[t, kk]
+            b = TI[t, (kk + 1) % 3]
+            if orient(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], r, c) < 0:
+                f = twin(TI, 4 * t + kk)
+                if f >= 0:
+                    t = f >> 2
+                    moved = True
                 break
-            moved = False
-            for kk in range(3):
-                e = 4 * t + kk
-                a = TI[t, kk]
-                b = TI[t, (kk + 1) % 3]
-                if orient(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], r, c) < 0:
-                    f = twin(TI, e)
-                    if f >= 0:
-                        t = f >> 2
-                        moved = True
-                    break
-            if not moved:
-                break
-        if found < 0:
-            for u in range(cnt[NT]):
-                if TI[u, TA] >= 0 and locate(TI, VI, u, r, c)[1] >= 0:
-                    found = u
-                    break
-        if found < 0:
-            continue
-        k, on = locate(TI, VI, found, r, c)
-        v = add_vertex(VI, vid, cnt, ncols, r, c)
-        if on == 0:
-            t0, t1, t2 = split_triangle(TI, VI, free, cnt, found, v)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t0, bound)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t1, bound)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t2, bound)
-            t = t0
-        else:
-            t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, 4 * found + k, v)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t0, bound)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t1, bound)
-            if t2 >= 0:
-                set_error(z, zs, ncols, delta, TI, terr, VI, t2, bound)
-                set_error(z, zs, ncols, delta, TI, terr, VI, t3, bound)
-            t = t0
-        out[i] = v
-    return out
+        if not moved:
+            break
+    # left the domain (holes, a concave border): look everywhere
+    for u in range(cnt[NT]):
+        if TI[u, TA] >= 0 and locate(TI, VI, u, r, c)[1] >= 0:
+            return u
+    return -1
 
 
 @helper
@@ -696,13 +662,22 @@ class HalfEdgeMesh:
         if bad:
             raise RuntimeError(f"template mesh is not conforming: {bad} mismatched half-edges")
 
-    def insert_samples(self, flats) -> np.ndarray:
+    def insert_samples(self, flats, legalize: bool = False) -> np.ndarray:
         """Insert samples (flat indices row * cols + col) as vertices and return
         their vertex ids (-1 for samples outside the mesh); existing vertices are
-        returned as they are. No swaps follow: the passes after decide."""
-        flats = np.ascontiguousarray(flats, dtype=np.int64).ravel()
-        self.ensure(len(flats) + 16, 2 * len(flats) + 16)
-        return _insert_samples(*self.mesh_args(), flats, self.bound)
+        returned as they are. With ``legalize`` each insertion is followed by
+        Delaunay flips around it, as in the completion."""
+        from .completion import insert_samples
+
+        return insert_samples(self, flats, legalize)
+
+    def remove_vertices(self, ids) -> np.ndarray:
+        """Remove vertices as the paper's removal pass does (hole filled by the most
+        regular triangulation, made constrained Delaunay); returns, per vertex,
+        whether it went (a corner or a bend of the domain's boundary cannot)."""
+        from .removal import remove_listed
+
+        return remove_listed(self, ids)
 
     def export(self):
         """The live mesh as a :class:`~heightmesh.gridmesh.GridMesh` (vertices compacted)."""

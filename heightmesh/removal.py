@@ -434,3 +434,22 @@ def remove_flat_vertices(hm, delta_lambda: float, bound: float = -1.0) -> int:
     """The paper's removal pass over ``hm``; fixed vertices stay."""
     return int(_removal_pass(*hm.mesh_args(), float(delta_lambda), float(bound), hm.sx, hm.sy,
                              hm.fixed, hm.bound))
+
+
+@kernel
+def _remove_listed(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, ids, sx, sy, hbound):
+    scratch = new_scratch()
+    cache = new_cache(0)
+    ok = np.zeros(ids.shape[0], np.uint8)
+    for i in range(ids.shape[0]):
+        v = ids[i]
+        if v >= 0 and VI[v, VHE] >= 0:
+            ok[i] = remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, -1.0,
+                                  DELAUNAY, sx, sy, hbound, scratch, cache)
+    return ok
+
+
+def remove_listed(hm, ids) -> np.ndarray:
+    """:meth:`HalfEdgeMesh.remove_vertices <heightmesh.halfedge.HalfEdgeMesh.remove_vertices>`."""
+    ids = np.ascontiguousarray(ids, dtype=np.int64).ravel()
+    return _remove_listed(*hm.mesh_args(), ids, hm.sx, hm.sy, hm.bound).astype(bool)
