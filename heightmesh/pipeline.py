@@ -46,6 +46,9 @@ class MeshOptions:
 
         for name in ("max_error", "target_error", "delta_d", "tau", "delta_lambda"):
             v.nonneg(name.replace("_", "-"), getattr(self, name))
+        if self.delta_d is None and self.max_error is not None:
+            v.derived("max-error", DELTA_D_PER_BOUND * float(self.max_error),
+                      f"the default --delta-d ({DELTA_D_PER_BOUND:g} × E)")
         v.unit_interval("alpha", self.alpha)
         v.at_least("max-triangles", self.max_triangles, 2)
         v.at_least("levels", self.levels, 1)
@@ -291,6 +294,7 @@ def mesh(
     region: np.ndarray | None = None,
     keep_levels: bool = False,
     analysis: Analysed | None = None,
+    seed=None,
     **kw,
 ) -> MeshResult:
     """Mesh a height field with the wavelet-guided hierarchical method.
@@ -307,6 +311,11 @@ def mesh(
     analysis : Analysed, optional
         The result of :func:`analyse` on this field with these options' levels,
         wavelet and de-noising, shared between runs at several bounds.
+    seed : callable, optional
+        ``seed(hm)`` edits the initial mesh (a :class:`~heightmesh.halfedge.HalfEdgeMesh`)
+        right after the template mesh is loaded, before the level loop; the tiled meshing
+        puts its shared border vertices there and marks them ``fixed``
+        (:func:`heightmesh.tiling.seed_borders`).
     """
     from .refine import refine_levels
 
@@ -332,6 +341,8 @@ def mesh(
 
     t_mesh = time.perf_counter()
     hm = _initial_mesh(analysis, used, zs, _pixel_size(field))
+    if seed is not None:
+        seed(hm)
     log = _LevelLog(hm, analysis.centred, keep_levels)
     log(used.levels - 1, "template", t_mesh)
     refine_levels(hm, analysis.wavelets, used, delta_d=used.delta_d, tau=used.tau,

@@ -118,11 +118,9 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
             b = TI[t, (k + 1) % 3]
             dr = VI[a, VR] - VI[b, VR]
             dc = VI[a, VC] - VI[b, VC]
-            if _gcd(dr, dc) < 2:
-                continue
+            if _gcd(dr, dc) < 2 or (fixed[a] and fixed[b]):
+                continue  # no sample inside, or between two fixed vertices: stays whole
             splittable = True
-            if fixed[a] and fixed[b]:
-                continue  # an edge between two fixed vertices stays whole
             if f >= 0 and used[f >> 2]:
                 continue
             ln = np.int64(dr) * dr + np.int64(dc) * dc

@@ -11,7 +11,7 @@ from affine import Affine
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fixtures_readers import DATA_DIR, WS, pgm_bytes, utm_transform, write_tif  # noqa: F401 (first: sys.path)
+from helpers import DATA_DIR, WS, pgm_bytes, write_tif
 
 from heightmesh import readers as R
 from heightmesh.errors import InputError, OptionError
@@ -244,9 +244,9 @@ def test_pgm_memory_checked_from_header(tmp_path):
 
 def test_memory_check_uses_available_memory(tmp_path, monkeypatch):
     p = put(tmp_path, "a.pgm", pgm_bytes(np.zeros((10, 10)), 255))
-    monkeypatch.setattr(R, "available_memory", lambda: 1000)
+    monkeypatch.setattr(R, "memory_limits", lambda: [("available memory", 1000)])
     expect_input_error(p, contains=("need about", "available"))
-    monkeypatch.setattr(R, "available_memory", lambda: 10 ** 6)
+    monkeypatch.setattr(R, "memory_limits", lambda: [("available memory", 10 ** 6)])
     assert R.read(p).shape == (10, 10)
 
 
@@ -293,6 +293,7 @@ def pgm_cases(draw):
     return arr, maxval, fmt, head + body
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(pgm_cases())
 def test_pgm_roundtrip_hypothesis(case):
@@ -303,6 +304,7 @@ def test_pgm_roundtrip_hypothesis(case):
     assert info["warnings"] == []
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(pgm_cases())
@@ -342,6 +344,7 @@ def test_pgm_fuzz_random_after_magic(magic, tail):
     _check_parse_only_input_error(magic + tail)
 
 
+@pytest.mark.slow
 @settings(max_examples=250, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(pgm_cases(), st.data())
 def test_pgm_fuzz_mutated(case, data):
@@ -383,7 +386,7 @@ def test_directory(tmp_path):
 
 def test_non_raster(tmp_path):
     expect_input_error(put(tmp_path, "x.tif", b"this is not a raster\n" * 10),
-                       contains=("not a readable raster",))
+                       contains=("not a raster format heightmesh reads", "text file"))
 
 
 def test_path_given_as_string(tmp_path):
@@ -579,7 +582,7 @@ def test_geotiff_z_scale(tmp_path):
     np.testing.assert_array_equal(f.z, arr * 2.5)
     big = np.full((2, 2), 1e308, dtype=np.float64)
     expect_input_error(write_tif(tmp_path / "big.tif", big), z_scale=10.0,
-                       contains=("overflow",))
+                       contains=("beyond",))
 
 
 def test_geotiff_memory_checked_before_pixels(tmp_path, monkeypatch):
@@ -765,6 +768,7 @@ def test_decoders_bad_input_is_input_error(bad):
         assert str(ei.value).startswith("tile.png: ")
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, derandomize=True)
 @given(st.one_of(
     st.lists(st.lists(st.lists(st.integers(-300, 300), min_size=0, max_size=5),
@@ -804,7 +808,7 @@ def test_png_rgba_read_with_encoding(tmp_path, encoding):
     rgba[2, 3] = (128, 0, 128, 255)
     rgba[0, 1, 3] = 0
     Image.fromarray(rgba, "RGBA").save(tmp_path / "t.png")
-    f = R.read(tmp_path / "t.png", encoding=encoding, z_scale=2.0)
+    f = R.read(tmp_path / "t.png", encoding=encoding, z_scale=2.0, cell_size=2.0)
     exp = _tr_expected if encoding == "terrain-rgb" else _tt_expected
     assert f.z[0, 0] == 2 * exp(1, 134, 160)
     assert f.z[2, 3] == 2 * exp(128, 0, 128)
@@ -821,7 +825,7 @@ def test_raster_summary_json_safe(tmp_path, utm_transform):
                          nodata=-9999))
     s = R.raster_summary(f)
     assert set(s) == {"shape", "dtype", "crs", "transform", "nodata", "min", "max",
-                      "valid_samples"}
+                      "valid_samples", "encoding", "tile"}
     assert s["shape"] == [3, 3] and s["dtype"] == "int16"
     assert s["transform"] == [30.0, 0.0, 500000.0, 0.0, -30.0, 5000000.0]
     assert s["nodata"] == -9999.0 and s["min"] == 1.0 and s["max"] == 8.0

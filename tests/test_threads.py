@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from heightmesh.gridmesh import GridMesh
 from heightmesh.readers import read
-from meshtest import assert_mesh_ok
+from helpers import assert_mesh_ok
 
 SAMPLE = Path(__file__).resolve().parent.parent / "data" / "samples" / "fbm_257.tif"
 

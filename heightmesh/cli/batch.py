@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from ..errors import CheckFailed, HeightmeshError, OutputError
+from ..errors import CheckFailed, HeightmeshError, OutputError, shown
 from ..job import Job, run_job_checked
 
 
@@ -27,10 +27,10 @@ def _needs_stem(value, name, several):
 def plan_outputs(inputs, report, report_png, emit_levels):
     """Check the side outputs' patterns; returns input -> (report, report_png, emit_levels)."""
     from ..writers import format_for_path
-    from .options import no_png_to_stdout
+    from .options import check_report_png
 
     several = len(inputs) > 1
-    no_png_to_stdout(report_png)
+    check_report_png(report_png)
     if emit_levels is not None and "{level}" not in emit_levels:
         raise click.UsageError("--emit-levels needs a {level} placeholder")
     if emit_levels is not None:
@@ -57,12 +57,13 @@ def _unique_stems(inputs, why="", same_ok=False) -> None:
     for inp in inputs:
         stem = Path(inp).stem
         if stem in stems and not (same_ok and stems[stem] == inp):
-            raise click.UsageError(f"two inputs with the same stem {stem!r}: {stems[stem]} "
-                                   f"and {inp}{why}")
+            raise click.UsageError(f"two inputs with the same stem {shown(stem)!r}: "
+                                   f"{shown(stems[stem])} and {shown(inp)}{why}")
         stems[stem] = inp
 
 
-def plan_jobs(inputs, outputs, out_dir, formats, report, report_png, emit_levels):
+def plan_jobs(inputs, outputs, out_dir, formats, report, report_png, emit_levels,
+              region=None):
     several = len(inputs) > 1
     if outputs and out_dir:
         raise click.UsageError("use either -o or --out-dir, not both")
@@ -80,11 +81,6 @@ def plan_jobs(inputs, outputs, out_dir, formats, report, report_png, emit_levels
         except ValueError as err:
             raise click.BadParameter(str(err), param_hint="-o")
     sub = plan_outputs(inputs, report, report_png, emit_levels)
-    if out_dir:
-        try:
-            Path(out_dir).mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise OutputError(f"{out_dir}: cannot create the output folder ({err.strerror})")
     _unique_stems(inputs)
     jobs = []
     for inp in inputs:
@@ -95,7 +91,30 @@ def plan_jobs(inputs, outputs, out_dir, formats, report, report_png, emit_levels
         job = Job(inp, outs, *sub(inp))
         no_collisions(job)
         jobs.append(job)
+    # an output naming any input of the command (or the region) is refused before any work
+    every_input = [("input", i) for i in inputs] + [("--region file", region)]
+    for job in jobs:
+        refuse_job_inputs(job, every_input)
+    if out_dir:
+        try:
+            Path(out_dir).mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise OutputError(f"{shown(out_dir)}: cannot create the output folder "
+                              f"({err.strerror})")
     return jobs
+
+
+def refuse_job_inputs(job: Job, inputs) -> None:
+    """Usage error (exit 2) when an output of ``job`` names one of ``inputs``."""
+    from ..errors import OptionError
+    from ..outputs import refuse_inputs
+
+    try:
+        refuse_inputs([("-o", o) for o in job.outputs] + [("--report", job.report),
+                                                           ("--report-png", job.report_png)],
+                      inputs, [("--emit-levels", job.emit_levels)])
+    except OptionError as err:
+        raise click.UsageError(str(err)) from None
 
 
 def no_collisions(job: Job) -> None:
@@ -116,15 +135,15 @@ def no_collisions(job: Job) -> None:
             continue
         k = key(path)
         if k in seen:
-            raise click.UsageError(f"{seen[k]} and {opt} name the same file {path}")
+            raise click.UsageError(f"{seen[k]} and {opt} name the same file {shown(path)}")
         seen[k] = opt
     if job.emit_levels:
         head, _, tail = key(job.emit_levels).partition("{level}")
         level_file = re.compile(re.escape(head) + r"\d+" + re.escape(tail.replace("{level}", "")))
         for k, opt in seen.items():
             if level_file.fullmatch(k):
-                raise click.UsageError(f"--emit-levels {job.emit_levels} can write the file "
-                                       f"{opt} names")
+                raise click.UsageError(f"--emit-levels {shown(job.emit_levels)} can write the "
+                                       f"file {opt} names")
 
 
 def job_parameters(opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw, crs, region,
@@ -134,7 +153,9 @@ def job_parameters(opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
 
     return parameters(opts, {
         "band": read_kw.get("band"), "encoding": read_kw.get("encoding"),
-        "z_scale": read_kw.get("z_scale"), "cell_size": read_kw.get("cell_size"),
+        "z_scale": read_kw.get("z_scale"),
+        "cell_size": 1.0 if read_kw.get("cell_size") is None else read_kw["cell_size"],
+        "tile": "/".join(map(str, read_kw["tile"])) if read_kw.get("tile") else None,
         "crs": crs, "region": region, "normals": bool(normals), "ascii": bool(ascii_ply),
         "check": bool(run_check), "emit_levels": argv.get("emit_levels"),
         # the output options as given (patterns unexpanded)
@@ -143,63 +164,98 @@ def job_parameters(opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
         "format": list(argv["formats"]) if argv.get("formats") else None,
         "report": argv.get("report"), "report_png": argv.get("report_png"),
         "quiet": bool(quiet), "debug": bool(debug),
+        # where the work ran (mesh only; the mesh does not depend on them)
+        "tile_size": argv.get("tile_size"), "workers": argv.get("workers"),
+        "scheduler": argv.get("scheduler"), "memory_limit": argv.get("memory_limit"),
     })
 
 
 def _summary_line(job: Job) -> str:
     r = job.result
-    outs = ", ".join(job.outputs)
-    return (f"{job.input}: {r['triangles']:,} triangles, {r['vertices']:,} vertices, "
+    outs = ", ".join(shown(o) for o in job.outputs)
+    return (f"{shown(job.input)}: {r['triangles']:,} triangles, {r['vertices']:,} vertices, "
             f"max error {r['max_error']:.4g} (rms {r['rms_error']:.4g}) "
             f"in {r['seconds']['total']:.2f} s -> {outs}")
 
 
+def run_one(job: Job, opts, kw: dict, debug: bool, mesher=None) -> Job:
+    """One job, its failure recorded on it (``job.error``, ``job.code``) rather than raised."""
+    try:
+        run_job_checked(job, opts, mesher=mesher, **kw)
+    except CheckFailed as err:
+        job.error, job.code = str(err), 1
+    except HeightmeshError as err:
+        job.error, job.code = str(err), err.exit_code
+    except MemoryError as err:
+        from ..readers import out_of_memory
+
+        job.error, job.code = str(out_of_memory(job.input, err)), 3
+    except (KeyboardInterrupt, click.exceptions.Exit):
+        raise
+    except Exception as err:
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        job.error = f"{shown(job.input)}: internal error: {type(err).__name__}: {err}"
+        job.code = 5
+    return job
+
+
+def _batch_task(args) -> Job:
+    """One input of a batch on a Dask worker: meshed, written and reported there."""
+    job, opts, kw, debug = args
+    return run_one(job, opts, kw, debug)
+
+
 def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw, crs, region,
-             argv) -> int:
-    """Run every job; returns the exit code."""
+             argv, engine=None, mesher=None) -> int:
+    """Run every job; returns the exit code. With an ``engine`` and several inputs, one
+    input per task on its workers (``mesher`` None); a ``mesher`` (tiles) runs the inputs
+    one after another here, each spread over the engine by the mesher."""
     params = job_parameters(opts, quiet=quiet, debug=debug, normals=normals, ascii_ply=ascii_ply,
                             run_check=run_check, read_kw=read_kw, crs=crs, region=region,
                             argv=argv)
+    kw = dict(normals=normals, ascii_ply=ascii_ply, run_check=run_check, read_kw=read_kw,
+              crs=crs, region=region, params=params)
     several = len(jobs) > 1
     show_bar = several and not quiet and sys.stderr.isatty()
     bar = click.progressbar(length=len(jobs), file=sys.stderr, label="meshing") if show_bar else None
     failed = 0
     last_code = 0
-    try:
-        for job in jobs:
-            try:
-                run_job_checked(job, opts, normals=normals, ascii_ply=ascii_ply,
-                                run_check=run_check, read_kw=read_kw, crs=crs, region=region,
-                                params=params)
-                if not quiet and not several:
-                    click.echo(_summary_line(job), err=True)
-            except CheckFailed as err:
-                job.error, job.code = str(err), 1
-            except HeightmeshError as err:
-                job.error, job.code = str(err), err.exit_code
-            except MemoryError as err:
-                job.error, job.code = f"{job.input}: out of memory ({err})", 3
-            except (KeyboardInterrupt, click.exceptions.Exit):
-                raise
-            except Exception as err:
-                if debug:
-                    import traceback
 
-                    traceback.print_exc()
-                job.error = f"{job.input}: internal error: {type(err).__name__}: {err}"
-                job.code = 5
-            if not quiet and not several and isinstance(job.result, dict):
-                # also when a check failed: what the run found besides (e.g. the domain's
-                # fewest triangles); the failure itself is the error line below
-                for w in job.result["warnings"]:
-                    if not job.error or w not in job.error:
-                        click.echo(f"heightmesh: warning: {w}", err=True)
-            if job.error:
-                failed += 1
-                last_code = job.code
-                click.echo(f"heightmesh: error: {job.error.splitlines()[0]}", err=True)
-            if bar is not None:
-                bar.update(1)
+    def done(job):
+        nonlocal failed, last_code
+        if not quiet and not several and not job.error:
+            click.echo(_summary_line(job), err=True)
+        if not quiet and not several and isinstance(job.result, dict):
+            # also when a check failed: what the run found besides (e.g. the domain's
+            # fewest triangles); the failure itself is the error line below
+            for w in job.result["warnings"]:
+                if not job.error or w not in job.error:
+                    click.echo(f"heightmesh: warning: {shown(w)}", err=True)
+        if job.error:
+            failed += 1
+            last_code = job.code
+            click.echo(f"heightmesh: error: {shown(job.error)}", err=True)
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        if engine is not None and several and mesher is None:
+            from ..distributed import Failed
+
+            items = [(job, opts, kw, debug) for job in jobs]
+            for i, res in engine.stream(_batch_task, items, [j.input for j in jobs]):
+                if isinstance(res, Failed):
+                    jobs[i].error = f"{shown(jobs[i].input)}: {res.error}"
+                    jobs[i].code = res.code
+                else:
+                    jobs[i] = res
+                done(jobs[i])
+        else:
+            for job in jobs:
+                done(run_one(job, opts, kw, debug, mesher))
     finally:
         if bar is not None:
             bar.render_finish()
@@ -211,14 +267,15 @@ def run_jobs(jobs, opts, *, quiet, debug, normals, ascii_ply, run_check, read_kw
 
 
 def _table(jobs) -> str:
-    w = max([5] + [len(str(j.input)) for j in jobs])  # whole names: cut ones can collide
+    w = max([5] + [len(shown(j.input)) for j in jobs])  # whole names: cut ones can collide
     lines = [f"{'input':{w}s} {'triangles':>10s} {'max error':>10s} {'seconds':>8s}  status"]
     for j in jobs:
+        name = shown(j.input)
         if j.error:
-            lines.append(f"{j.input:{w}s} {'-':>10s} {'-':>10s} {'-':>8s}  failed (exit {j.code})")
+            lines.append(f"{name:{w}s} {'-':>10s} {'-':>10s} {'-':>8s}  failed (exit {j.code})")
         else:
             r = j.result
-            lines.append(f"{j.input:{w}s} {r['triangles']:>10,d} {r['max_error']:>10.4g} "
+            lines.append(f"{name:{w}s} {r['triangles']:>10,d} {r['max_error']:>10.4g} "
                          f"{r['seconds']['total']:>8.2f}  ok")
     ok = sum(1 for j in jobs if not j.error)
     lines.append(f"{ok} of {len(jobs)} inputs meshed")

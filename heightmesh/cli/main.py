@@ -11,12 +11,13 @@ import sys
 import click
 
 from .. import __version__
-from ..errors import CheckFailed, HeightmeshError, InputError, OutputError
+from ..errors import CheckFailed, HeightmeshError, InputError, OutputError, shown
 from .eval import eval_cmd
 from .info import info
 from .mesh import mesh_cmd
 from .options import EXIT_HELP
 from .regress import regress_cmd
+from .tiles import tiles_cmd
 
 
 def _on_sigterm(signum, frame):  # pragma: no cover - exercised through a subprocess
@@ -28,7 +29,7 @@ def _fail(err: BaseException, debug: bool, code: int) -> None:
         import traceback
 
         traceback.print_exception(type(err), err, err.__traceback__, file=sys.stderr)
-    msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+    msg = shown(str(err)) if str(err) else type(err).__name__  # one line, whatever it holds
     click.echo(f"heightmesh: error: {msg}", err=True)
     sys.exit(code)
 
@@ -61,7 +62,9 @@ class HeightmeshGroup(click.Group):
         except HeightmeshError as err:
             _fail(err, debug, err.exit_code)
         except MemoryError as err:
-            _fail(InputError(f"out of memory: {err}"), debug, 3)
+            from ..readers import out_of_memory
+
+            _fail(out_of_memory(None, err), debug, 3)
         except Exception as err:  # a bug: one line, the traceback with --debug
             _fail(RuntimeError(f"internal error: {type(err).__name__}: {err}"), debug, 5)
 
@@ -90,6 +93,7 @@ def main():
       heightmesh mesh dem.tif --max-error 1 -o dem.glb --report dem.json
       heightmesh mesh a.tif b.tif --out-dir out --format glb,obj --max-error 2
       heightmesh eval dem.tif dem.glb --max-error 1
+      heightmesh tiles big.tif --max-error 1 --out-dir big_tiles --workers 2
     """
 
 
@@ -97,3 +101,4 @@ main.add_command(info, "info")
 main.add_command(mesh_cmd, "mesh")
 main.add_command(eval_cmd, "eval")
 main.add_command(regress_cmd, "regress")
+main.add_command(tiles_cmd, "tiles")
