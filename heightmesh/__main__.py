@@ -1,5 +1,5 @@
 """`python -m heightmesh` runs the command line."""
-from heightmesh.cli.main import main
+from heightmesh.cli import console_main
 
 if __name__ == "__main__":  # pragma: no cover
-    main(prog_name="heightmesh")
+    console_main()

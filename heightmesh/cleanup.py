@@ -21,7 +21,6 @@ from .removal import MIN_ERROR, REGULAR, new_cache, new_scratch, remove_vertex, 
 from .swap import lower_error_swaps, swap
 
 INF = np.inf
-CACHE_BITS = 0
 TILED = True
 
 
@@ -230,51 +229,10 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
     return removed
 
 
-@kernel
-def _touched(TI, VI, cnt, fixed, since):
-    """Live, non-fixed vertices of triangles made at epoch ``since`` or later."""
-    nv = cnt[NV]
-    touched = np.zeros(nv, np.uint8)
-    for t in range(cnt[NT]):
-        if TI[t, TA] >= 0 and TI[t, TSTAMP] >= since:
-            touched[TI[t, 0]] = 1
-            touched[TI[t, 1]] = 1
-            touched[TI[t, 2]] = 1
-    n = 0
-    for v in range(nv):
-        if touched[v] and VI[v, VHE] >= 0 and not fixed[v]:
-            n += 1
-    out = np.empty(n, np.int64)
-    n = 0
-    for v in range(nv):
-        if touched[v] and VI[v, VHE] >= 0 and not fixed[v]:
-            out[n] = v
-            n += 1
-    return out
-
-
-@kernel
-def _decimate(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-              max_live, hole_mode, hbound, cache_bits, cands):
-    """:func:`_greedy` over the whole mesh."""
-    nv = cnt[NV]
-    scratch = new_scratch()
-    cache = new_cache(cache_bits)
-    key = np.full(nv, INF)
-    heap = np.zeros(nv, np.int32)
-    pos = np.full(nv, -1, np.int32)
-    hc = np.zeros(1, np.int64)
-    dirty = np.zeros(nv, np.uint8)
-    status = np.zeros(nv, np.uint8)
-    box = np.full(4, -1, np.int64)
-    return _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-                   max_live, hole_mode, hbound, cands, key, pos, heap, hc, dirty, status, box,
-                   scratch, cache)
-
-
 @njit
-def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, hole_mode, hbound,
-          cands, tstart, vstart, ti, boxes, status, key, pos, dirty, heap, gfree, counts):
+def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
+          hole_mode, hbound, cands, tstart, vstart, ti, boxes, status, key, pos, dirty, heap,
+          gfree, counts):
     """One tile of :func:`_tile_phase`, with its own work arrays and counters."""
     a = tstart[ti]
     b = tstart[ti + 1]
@@ -286,28 +244,27 @@ def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, hol
     cache = new_cache(0)
     f0 = 2 * h0 + 2 * MAXPOLY * ti
     lfree = gfree[f0:f0 + 2 * (h1 - h0) + 2 * MAXPOLY]
-    lcnt = cnt.copy()
+    lcnt = cnt.copy()  # the tile's own counters (its free list starts empty)
     lcnt[NFREE] = 0
-    lcnt[NLIVE] = 0
-    lcnt[NVLIVE] = 0
     hc = np.zeros(1, np.int64)
     counts[3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed, sx, sy,
-                        0, hole_mode, hbound, cands[a:b], key, pos, heap[h0:h1], hc, dirty, status,
-                        boxes[ti], scratch, cache)
-    counts[0] = lcnt[NLIVE]
-    counts[1] = lcnt[NVLIVE]
+                        max_live, hole_mode, hbound, cands[a:b], key, pos, heap[h0:h1], hc, dirty,
+                        status, boxes[ti], scratch, cache)
+    counts[0] = lcnt[NLIVE] - cnt[NLIVE]
+    counts[1] = lcnt[NVLIVE] - cnt[NVLIVE]
     counts[2] = lcnt[NFREE]
 
 
 @kernel(parallel=True)
 def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-                hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status):
+                max_live, hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status):
     """:func:`_greedy` in each tile of ``tiles`` (their vertices never meet, so the
     order they run in cannot change the result); a removal reaching out of its
     tile is deferred. The candidates of tile i are cands[tstart[i]:tstart[i+1]];
     vstart[i+1] - vstart[i] vertices live in it (what its queue and its freed
     slots are sized by). Triangle slots are recycled within a tile; the freed
-    ones and the counters are merged in tile order afterwards."""
+    ones and the counters are merged in tile order afterwards. ``max_live`` (one
+    tile only: --max-triangles) stops once at most that many triangles are left."""
     nv = cnt[NV]
     key = np.full(nv, INF)
     pos = np.full(nv, -1, np.int32)
@@ -320,9 +277,9 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     for it in prange(nt):
         # the body is a function: numba hoists array allocations written in a
         # prange loop out of it, which would share them between threads
-        _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, hole_mode,
-              hbound, cands, tstart, vstart, tiles[it], boxes, status, key, pos, dirty, heap,
-              gfree, counts[it])
+        _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
+              hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, key, pos, dirty,
+              heap, gfree, counts[it])
     removed = 0
     for it in range(nt):
         ti = tiles[it]
@@ -340,12 +297,35 @@ TILE = 32  # samples a side of the tiles the clean-up runs in (fixed: results do
 # depend on how many threads run them)
 
 
+def _touched(hm, since: int) -> np.ndarray:
+    """Live, non-fixed vertices of triangles made at epoch ``since`` or later."""
+    T = hm.TI[: int(hm.cnt[NT])]
+    v = np.unique(T[(T[:, TA] >= 0) & (T[:, TSTAMP] >= since), :3])
+    return v[(hm.VI[v, VHE] >= 0) & (hm.fixed[v] == 0)].astype(np.int64)
+
+
+def _phase(hm, bound, cands, tstart, vstart, tiles, boxes, status, max_live=0,
+           hole_mode=REGULAR) -> int:
+    return int(_tile_phase(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live),
+                           int(hole_mode), hm.bound, cands, tstart, vstart, tiles, boxes, status))
+
+
+def _everywhere(hm, bound, cands, max_live=0, hole_mode=REGULAR) -> int:
+    """The greedy removal over the whole mesh at once (one tile without bounds)."""
+    nv = int(hm.cnt[NV])
+    live = int(np.count_nonzero(hm.VI[:nv, VHE] >= 0))
+    return _phase(hm, bound, cands, np.array([0, len(cands)]), np.array([0, live]),
+                  np.zeros(1, np.int64), np.array([[0, -1, 0, -1]], np.int64),
+                  np.zeros(nv, np.uint8), max_live, hole_mode)
+
+
 def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int = REGULAR,
              tiled: bool = False) -> int:
-    cands = _touched(hm.TI, hm.VI, hm.cnt, hm.fixed, int(since))
+    """Bound-keeping vertex removal over the vertices touched since epoch ``since``:
+    in tiles (in parallel; see :func:`_tile_phase`), or over the whole mesh at once."""
+    cands = _touched(hm, int(since))
     if not tiled or max_live:
-        return int(_decimate(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live),
-                             int(hole_mode), hm.bound, CACHE_BITS, cands))
+        return _everywhere(hm, bound, cands, max_live, hole_mode)
     nv = int(hm.cnt[NV])
     status = np.zeros(nv, np.uint8)
     removed = 0
@@ -375,16 +355,14 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
             # size so the shares match (only the timing depends on this)
             tiles = tiles[np.argsort(-work[tiles], kind="stable")]
             tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
-            removed += int(_tile_phase(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy,
-                                       int(hole_mode), hm.bound, cs, tstart, vstart, tiles,
-                                       boxes, status))
+            removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
+                              hole_mode=hole_mode)
         cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
         status[:] = 0
         if not len(cands):
             break
     if len(cands):
-        removed += int(_decimate(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, 0,
-                                 int(hole_mode), hm.bound, CACHE_BITS, cands))
+        removed += _everywhere(hm, bound, cands, 0, hole_mode)
     return removed
 
 

@@ -73,10 +73,22 @@ def _legalize(TI, VI, free, cnt, terr, heap, hpos, pend, npend, stack, e0):
     return npend
 
 
+@helper
+def _queue(TI, terr, cnt, heap, hpos, bound):
+    """The completion's queue: every live triangle above the bound."""
+    cnt[NHEAP] = 0
+    for t in range(cnt[NT]):
+        hpos[t] = -1
+        if TI[t, TA] >= 0 and terr[t] > bound:
+            heap_push(terr, heap, hpos, cnt, t)
+
+
 @kernel
-def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, heap, hpos, fixed, bound):
+def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, heap, hpos, fixed, bound, fresh):
     """Insert worst samples until every triangle is within ``bound``: DONE, or
     GROW when the arrays need room (call again after growing them)."""
+    if fresh:
+        _queue(TI, terr, cnt, heap, hpos, bound)
     cap_t = TI.shape[0]
     cap_v = VI.shape[0]
     pend = np.empty(4 * STACK, np.int32)
@@ -214,16 +226,6 @@ def insert_samples(hm, flats, legalize: bool = False) -> np.ndarray:
     return _insert(*hm.mesh_args(), flats, hm.bound, bool(legalize))
 
 
-@kernel
-def _queue(TI, terr, cnt, heap, hpos, bound):
-    """The completion's queue: every live triangle above the bound."""
-    cnt[NHEAP] = 0
-    for t in range(cnt[NT]):
-        hpos[t] = -1
-        if TI[t, TA] >= 0 and terr[t] > bound:
-            heap_push(terr, heap, hpos, cnt, t)
-
-
 def complete(hm, bound: float) -> None:
     """Insert worst samples into ``hm`` until every sample is within ``bound``.
 
@@ -236,10 +238,11 @@ def complete(hm, bound: float) -> None:
         hm.rescan(bound)
     heap = np.zeros(len(hm.TI), np.int32)
     hpos = np.full(len(hm.TI), -1, np.int32)
-    _queue(hm.TI, hm.terr, hm.cnt, heap, hpos, bound)
     hm.cnt[NREFUSED] = 0
+    fresh = True
     while True:
-        rc = _complete(*hm.mesh_args(), heap, hpos, hm.fixed, bound)
+        rc = _complete(*hm.mesh_args(), heap, hpos, hm.fixed, bound, fresh)
+        fresh = False
         if rc != GROW:
             break
         hm.ensure(64, len(hm.TI) // 2)

@@ -162,11 +162,31 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 use_cores()
 
 
+class _Cache(caching.FunctionCache):
+    """numba's function cache, loading without refreshing the compiler's registries.
+
+    numba refreshes its target context before every cache load, which imports and
+    registers every implementation it has (0.4 s, the biggest part of a small run's
+    start); running machine code that is already compiled needs only its runtime.
+    A compile (a miss) refreshes the context itself.
+    """
+
+    def load_overload(self, sig, target_context):
+        from numba.core.runtime import rtsys
+
+        rtsys.initialize(target_context)
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
+
+
 def kernel(fn=None, **kw):
     """An entry point: cached on disk (in memory when no folder is writable)."""
     if fn is None:
         return lambda f: kernel(f, **kw)
-    return njit(cache=CACHE_DIR is not None, **kw)(fn)
+    disp = njit(cache=CACHE_DIR is not None, **kw)(fn)
+    if CACHE_DIR is not None:
+        disp._cache = _Cache(disp.py_func)
+    return disp
 
 
 def helper(fn=None, **kw):

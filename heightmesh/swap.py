@@ -54,9 +54,50 @@ def _angle(TI, VI, ang, t, sx, sy):
     return ang[t]
 
 
+@helper
+def _lower_error_pass(z, zs, ncols, delta, TI, terr, VI, free, cnt, rounds, since, hbound):
+    """Data-dependent swaps (alpha = 0) that strictly lower the pair's max error.
+
+    Lowering the pair's maximum can never break a bound the pair already held.
+    Only quads with a triangle made at epoch ``since`` or later are tried.
+    """
+    total = 0
+    for _ in range(rounds):
+        nflip = 0
+        nt = cnt[NT]
+        for t in range(nt):
+            if TI[t, TA] < 0:
+                continue
+            for k in range(3):
+                e = 4 * t + k
+                f = twin(TI, e)
+                if f < 0 or f < e:
+                    continue
+                u = f >> 2
+                if TI[t, TSTAMP] < since and TI[u, TSTAMP] < since:
+                    continue
+                if not convex(TI, VI, e):
+                    continue
+                a, b, c, d = quad(TI, e)
+                eb = max(terr[t], terr[u])
+                limit = eb * (1.0 - 1e-12)
+                e1, w1, e2, w2 = _scan2(z, zs, ncols, delta, VI, a, b, c, d, hbound, limit)
+                if max(e1, e2) < limit:
+                    _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2)
+                    nflip += 1
+                    break
+        total += nflip
+        if nflip == 0:
+            break
+    return total
+
+
+XI, LOWER = 0, 1  # what a swap pass swaps by
+
+
 @kernel
 def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy, bound, rounds,
-               since, hbound):
+               since, hbound, kind):
     """Swap every interior edge whose xi exceeds 1; returns the number of swaps.
 
     R_theta = min angle after / before, R_eps = error before / after (the
@@ -65,6 +106,9 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
     edges with a triangle made at epoch ``since`` or later are looked at: a
     quad nothing touched since the last pass failed the test then and still does.
     """
+    if kind == LOWER:
+        return _lower_error_pass(z, zs, ncols, delta, TI, terr, VI, free, cnt, rounds, since,
+                                 hbound)
     total = 0
     ang = np.full(cnt[NT], -1.0)  # each triangle's smallest angle, once known
     for _ in range(rounds):
@@ -129,54 +173,17 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
     return total
 
 
-@kernel
-def _lower_error_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, rounds, since, hbound):
-    """Data-dependent swaps (alpha = 0) that strictly lower the pair's max error.
-
-    Lowering the pair's maximum can never break a bound the pair already held.
-    Only quads with a triangle made at epoch ``since`` or later are tried.
-    """
-    total = 0
-    for _ in range(rounds):
-        nflip = 0
-        nt = cnt[NT]
-        for t in range(nt):
-            if TI[t, TA] < 0:
-                continue
-            for k in range(3):
-                e = 4 * t + k
-                f = twin(TI, e)
-                if f < 0 or f < e:
-                    continue
-                u = f >> 2
-                if TI[t, TSTAMP] < since and TI[u, TSTAMP] < since:
-                    continue
-                if not convex(TI, VI, e):
-                    continue
-                a, b, c, d = quad(TI, e)
-                eb = max(terr[t], terr[u])
-                limit = eb * (1.0 - 1e-12)
-                e1, w1, e2, w2 = _scan2(z, zs, ncols, delta, VI, a, b, c, d, hbound, limit)
-                if max(e1, e2) < limit:
-                    _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2)
-                    nflip += 1
-                    break
-        total += nflip
-        if nflip == 0:
-            break
-    return total
-
-
 def swap(hm, alpha: float, bound: float = -1.0, rounds: int = 3, everywhere=False) -> int:
     """Swap by ξ where the mesh changed since the last swap (or everywhere)."""
     since = 0 if everywhere else hm.swap_epoch
     hm.new_epoch()
     n = int(_swap_pass(*hm.mesh_args(), float(alpha), hm.sx, hm.sy, float(bound), int(rounds),
-                       since, hm.bound))
+                       since, hm.bound, XI))
     hm.swap_epoch = int(hm.cnt[EPOCH])
     return n
 
 
 def lower_error_swaps(hm, rounds: int, since: int) -> int:
     """Swaps that strictly lower a pair's error, where the mesh changed since ``since``."""
-    return int(_lower_error_pass(*hm.mesh_args(), int(rounds), int(since), hm.bound))
+    return int(_swap_pass(*hm.mesh_args(), 0.0, hm.sx, hm.sy, -1.0, int(rounds), int(since),
+                          hm.bound, LOWER))
