@@ -112,6 +112,50 @@ def _probe_passes(z, ncols, VI, ring, k, v, zv, limit):
 
 
 @helper
+def _probe_error(z, zs, ncols, TI, VI, v, ring, tris, limit):
+    """The smallest error at v's own sample over the triangles of ring vertices
+    that cover it (every fill of v's hole has one over it): a lower bound of
+    v's removal cost from its star alone, inf when v cannot go or the bound
+    is above ``limit``."""
+    k, closed = star(TI, VI, v, ring, tris)
+    if k < 3 or not removable_star(VI, v, ring, k, closed):
+        return INF
+    pr = VI[v, VR]
+    pc = VI[v, VC]
+    zv = zs[pr * ncols + pc]
+    if zv != zv:
+        return 0.0
+    best = INF
+    for i in range(k):
+        a = ring[i]
+        ra = VI[a, VR]
+        ca = VI[a, VC]
+        za = z[ra * ncols + ca]
+        for l in range(i + 1, k):
+            b = ring[l]
+            rb = VI[b, VR]
+            cb = VI[b, VC]
+            wc = orient(ra, ca, rb, cb, pr, pc)
+            if wc < 0:
+                continue
+            zb = z[rb * ncols + cb]
+            for j in range(l + 1, k):
+                c = ring[j]
+                rc = VI[c, VR]
+                cc = VI[c, VC]
+                wa = orient(rb, cb, rc, cc, pr, pc)
+                if wa < 0:
+                    continue
+                wb = orient(rc, cc, ra, ca, pr, pc)
+                if wb < 0:
+                    continue
+                area = wa + wb + wc
+                if area > 0:
+                    best = min(best, abs((wa * za + wb * zb + wc * z[rc * ncols + cc]) / area - zv))
+    return best if best <= limit else INF
+
+
+@helper
 def _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, limit, hbound, cache):
     """The smallest maximum error v's hole can be filled with (inf if above ``limit``)."""
     ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs = scratch
@@ -170,13 +214,16 @@ def _local(TI, VI, v, ring, tris, k, closed, box):
 
 @helper
 def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy, max_live,
-            hole_mode, hbound, cands, key, pos, heap, hc, dirty, status, box, scratch, cache):
+            hole_mode, hbound, cands, key, pos, heap, hc, dirty, status, box, scratch, cache,
+            quick):
     """Greedy bound-keeping vertex removal over the candidates ``cands``: the
     vertex whose hole can be filled with the smallest maximum error goes first;
     its neighbours are costed again when their turn comes. With a ``box``
     (rows box[0]:box[1], cols box[2]:box[3]; an empty box for none), a vertex
     whose removal would reach outside it is left for later (status DEFERRED).
-    ``max_live`` > 0 stops once at most that many triangles are left."""
+    ``max_live`` > 0 stops once at most that many triangles are left. ``quick``
+    orders the candidates by a lower bound of their cost instead (no hole is
+    filled to cost it), tries each once and costs no neighbour again."""
     ring = scratch[0]
     tris = scratch[1]
     nbr = scratch[8][3]
@@ -184,7 +231,11 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
     hc[0] = 0
     for i in range(cands.shape[0]):
         v = cands[i]
-        c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
+        if quick:
+            c = _probe_error(z, zs, ncols, TI, VI, v, ring, tris, bound + delta)
+            c = min(c, bound)
+        else:
+            c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
         if c <= bound and c < INF:
             key[v] = c
             _vpush(key, heap, pos, hc, v)
@@ -213,6 +264,8 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
                          sx, sy, hbound, scratch, cache):
             removed += 1
             status[v] = 0
+            if quick:
+                continue
             for q in range(k):
                 w = nbr[q]
                 if fixed[w] or VI[w, VHE] < 0:
@@ -232,7 +285,7 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
 @njit
 def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
           hole_mode, hbound, cands, tstart, vstart, ti, boxes, status, key, pos, dirty, heap,
-          gfree, counts):
+          gfree, counts, quick):
     """One tile of :func:`_tile_phase`, with its own work arrays and counters."""
     a = tstart[ti]
     b = tstart[ti + 1]
@@ -249,7 +302,7 @@ def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max
     hc = np.zeros(1, np.int64)
     counts[3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed, sx, sy,
                         max_live, hole_mode, hbound, cands[a:b], key, pos, heap[h0:h1], hc, dirty,
-                        status, boxes[ti], scratch, cache)
+                        status, boxes[ti], scratch, cache, quick)
     counts[0] = lcnt[NLIVE] - cnt[NLIVE]
     counts[1] = lcnt[NVLIVE] - cnt[NVLIVE]
     counts[2] = lcnt[NFREE]
@@ -257,7 +310,7 @@ def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max
 
 @kernel(parallel=True)
 def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-                max_live, hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status):
+                max_live, hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, quick):
     """:func:`_greedy` in each tile of ``tiles`` (their vertices never meet, so the
     order they run in cannot change the result); a removal reaching out of its
     tile is deferred. The candidates of tile i are cands[tstart[i]:tstart[i+1]];
@@ -279,7 +332,7 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
         # prange loop out of it, which would share them between threads
         _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
               hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, key, pos, dirty,
-              heap, gfree, counts[it])
+              heap, gfree, counts[it], quick)
     removed = 0
     for it in range(nt):
         ti = tiles[it]
@@ -305,27 +358,28 @@ def _touched(hm, since: int) -> np.ndarray:
 
 
 def _phase(hm, bound, cands, tstart, vstart, tiles, boxes, status, max_live=0,
-           hole_mode=REGULAR) -> int:
+           hole_mode=REGULAR, quick=False) -> int:
     return int(_tile_phase(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live),
-                           int(hole_mode), hm.bound, cands, tstart, vstart, tiles, boxes, status))
+                           int(hole_mode), hm.bound, cands, tstart, vstart, tiles, boxes, status,
+                           bool(quick)))
 
 
-def _everywhere(hm, bound, cands, max_live=0, hole_mode=REGULAR) -> int:
+def _everywhere(hm, bound, cands, max_live=0, hole_mode=REGULAR, quick=False) -> int:
     """The greedy removal over the whole mesh at once (one tile without bounds)."""
     nv = int(hm.cnt[NV])
     live = int(np.count_nonzero(hm.VI[:nv, VHE] >= 0))
     return _phase(hm, bound, cands, np.array([0, len(cands)]), np.array([0, live]),
                   np.zeros(1, np.int64), np.array([[0, -1, 0, -1]], np.int64),
-                  np.zeros(nv, np.uint8), max_live, hole_mode)
+                  np.zeros(nv, np.uint8), max_live, hole_mode, quick)
 
 
 def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int = REGULAR,
-             tiled: bool = False) -> int:
+             tiled: bool = False, quick: bool = False) -> int:
     """Bound-keeping vertex removal over the vertices touched since epoch ``since``:
     in tiles (in parallel; see :func:`_tile_phase`), or over the whole mesh at once."""
     cands = _touched(hm, int(since))
     if not tiled or max_live:
-        return _everywhere(hm, bound, cands, max_live, hole_mode)
+        return _everywhere(hm, bound, cands, max_live, hole_mode, quick)
     nv = int(hm.cnt[NV])
     status = np.zeros(nv, np.uint8)
     removed = 0
@@ -356,18 +410,30 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
             tiles = tiles[np.argsort(-work[tiles], kind="stable")]
             tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
             removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
-                              hole_mode=hole_mode)
+                              hole_mode=hole_mode, quick=quick)
         cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
         status[:] = 0
         if not len(cands):
             break
     if len(cands):
-        removed += _everywhere(hm, bound, cands, 0, hole_mode)
+        removed += _everywhere(hm, bound, cands, 0, hole_mode, quick)
     return removed
 
 
-def clean_up(hm, bound: float, alpha: float, rounds: int = 2) -> None:
-    """Take out of ``hm`` what the bound does not need; never breaks the bound."""
+def clean_up(hm, bound: float, alpha: float, rounds: int = 2, effort: int = 2) -> None:
+    """Take out of ``hm`` what the bound does not need; never breaks the bound.
+
+    ``effort`` 2: removal passes alternating with error-lowering swaps until
+    they stop paying, a pass of bound-keeping swaps by ξ, a last removal pass;
+    1: one removal pass; 0: each vertex tried once, in the order of a lower
+    bound of its cost, and no neighbour costed again (docs/method.md, "Effort").
+    """
+    if effort <= 0:
+        decimate(hm, bound, 0, tiled=TILED, quick=True)
+        return
+    if effort == 1:
+        decimate(hm, bound, 0, tiled=TILED)
+        return
     since = 0
     for first in [True] + [False] * rounds:
         changed = hm.new_epoch()  # what this decimation makes
@@ -377,10 +443,10 @@ def clean_up(hm, bound: float, alpha: float, rounds: int = 2) -> None:
         # were tried already, or this is the first pass: try everywhere)
         if lower_error_swaps(hm, 2, 0 if first else changed) == 0:
             break
-    decimate(hm, bound, since)
+    decimate(hm, bound, since, tiled=TILED)
     since = hm.new_epoch()
     swap(hm, alpha, bound=float(bound), rounds=1, everywhere=True)
-    decimate(hm, bound, since)
+    decimate(hm, bound, since, tiled=TILED)
 
 
 def reduce_to(hm, max_triangles: int) -> int:

@@ -381,57 +381,63 @@ def find_halfedge(TI, VI, a, b):
 
 
 # ----------------------------------------------------------------------------
-# a binary max-heap of triangles keyed by their error, with positions
+# a binary max-heap of triangles keyed by their error, keys kept beside the ids
+# (the sifts then read one array, not the errors of scattered triangles)
 
 
 @helper
-def heap_up(terr, heap, hpos, i):
+def heap_up(hkey, heap, hpos, i):
     x = heap[i]
-    kx = terr[x]
+    kx = hkey[i]
     while i > 0:
         p = (i - 1) >> 1
-        y = heap[p]
-        if terr[y] >= kx:
+        if hkey[p] >= kx:
             break
+        y = heap[p]
         heap[i] = y
+        hkey[i] = hkey[p]
         hpos[y] = i
         i = p
     heap[i] = x
+    hkey[i] = kx
     hpos[x] = i
 
 
 @helper
-def heap_down(terr, heap, hpos, n, i):
+def heap_down(hkey, heap, hpos, n, i):
     x = heap[i]
-    kx = terr[x]
+    kx = hkey[i]
     while True:
         l = 2 * i + 1
         if l >= n:
             break
         m = l
-        if l + 1 < n and terr[heap[l + 1]] > terr[heap[l]]:
+        if l + 1 < n and hkey[l + 1] > hkey[l]:
             m = l + 1
-        y = heap[m]
-        if terr[y] <= kx:
+        if hkey[m] <= kx:
             break
+        y = heap[m]
         heap[i] = y
+        hkey[i] = hkey[m]
         hpos[y] = i
         i = m
     heap[i] = x
+    hkey[i] = kx
     hpos[x] = i
 
 
 @helper
-def heap_push(terr, heap, hpos, cnt, t):
+def heap_push(hkey, heap, hpos, cnt, t, key):
     n = cnt[NHEAP]
     heap[n] = t
+    hkey[n] = key
     hpos[t] = n
     cnt[NHEAP] = n + 1
-    heap_up(terr, heap, hpos, n)
+    heap_up(hkey, heap, hpos, n)
 
 
 @helper
-def heap_remove(terr, heap, hpos, cnt, t):
+def heap_remove(hkey, heap, hpos, cnt, t):
     i = hpos[t]
     hpos[t] = -1
     n = cnt[NHEAP] - 1
@@ -440,11 +446,12 @@ def heap_remove(terr, heap, hpos, cnt, t):
         return
     y = heap[n]
     heap[i] = y
+    hkey[i] = hkey[n]
     hpos[y] = i
-    if i > 0 and terr[heap[(i - 1) >> 1]] < terr[y]:
-        heap_up(terr, heap, hpos, i)
+    if i > 0 and hkey[(i - 1) >> 1] < hkey[i]:
+        heap_up(hkey, heap, hpos, i)
     else:
-        heap_down(terr, heap, hpos, n, i)
+        heap_down(hkey, heap, hpos, n, i)
 
 
 # ----------------------------------------------------------------------------
@@ -609,6 +616,59 @@ def _error_stats(z, ncols, TI, VI, cnt):
 
 
 @kernel
+def _export(TI, VI, vid, cnt):
+    """The live mesh in canonical form (:meth:`GridMesh.canonical
+    <heightmesh.gridmesh.GridMesh.canonical>`): vertices in (row, col) order, each
+    face rotated to start at its lowest index, faces sorted. Linear time: samples
+    are visited in order, faces bucketed by their first vertex."""
+    nv = 0
+    remap = np.full(cnt[NV], -1, np.int64)
+    for p in range(vid.shape[0]):
+        v = vid[p]
+        if v >= 0 and VI[v, VHE] >= 0:
+            remap[v] = nv
+            nv += 1
+    verts = np.empty((nv, 2), np.int64)
+    for v in range(cnt[NV]):
+        i = remap[v]
+        if i >= 0:
+            verts[i, 0] = VI[v, VR]
+            verts[i, 1] = VI[v, VC]
+    m = 0
+    first = np.zeros(nv + 1, np.int64)
+    for t in range(cnt[NT]):
+        if TI[t, TA] >= 0:
+            m += 1
+            first[min(remap[TI[t, 0]], min(remap[TI[t, 1]], remap[TI[t, 2]])) + 1] += 1
+    for i in range(nv):
+        first[i + 1] += first[i]
+    faces = np.empty((m, 3), np.int64)
+    fill = first[:nv].copy()
+    for t in range(cnt[NT]):
+        if TI[t, TA] < 0:
+            continue
+        a = remap[TI[t, 0]]
+        b = remap[TI[t, 1]]
+        c = remap[TI[t, 2]]
+        if b < a and b < c:
+            a, b, c = b, c, a
+        elif c < a and c < b:
+            a, b, c = c, a, b
+        j = fill[a]
+        fill[a] = j + 1
+        # insertion sort within the vertex's bucket, by (second, third)
+        while j > first[a] and (faces[j - 1, 1] > b or (faces[j - 1, 1] == b and faces[j - 1, 2] > c)):
+            faces[j, 0] = faces[j - 1, 0]
+            faces[j, 1] = faces[j - 1, 1]
+            faces[j, 2] = faces[j - 1, 2]
+            j -= 1
+        faces[j, 0] = a
+        faces[j, 1] = b
+        faces[j, 2] = c
+    return verts, faces
+
+
+@kernel
 def _rescan(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound):
     for t in range(cnt[NT]):
         if TI[t, TA] >= 0:
@@ -680,19 +740,13 @@ class HalfEdgeMesh:
         return remove_listed(self, ids)
 
     def export(self):
-        """The live mesh as a :class:`~heightmesh.gridmesh.GridMesh` (vertices compacted)."""
+        """The live mesh as a :class:`~heightmesh.gridmesh.GridMesh`, in canonical form
+        (vertices in (row, col) order, faces rotated and sorted: what
+        :meth:`~heightmesh.gridmesh.GridMesh.canonical` gives)."""
         from .gridmesh import GridMesh
 
-        nv = int(self.cnt[NV])
-        nt = int(self.cnt[NT])
-        T = self.TI[:nt]
-        faces = T[T[:, TA] >= 0, :3]
-        used = np.zeros(nv, bool)
-        used[faces.ravel()] = True
-        remap = np.full(nv, -1, np.int64)
-        remap[used] = np.arange(int(used.sum()))
-        verts = self.VI[:nv][used][:, :2].astype(np.int64)
-        return GridMesh(verts, remap[faces])
+        verts, faces = _export(self.TI, self.VI, self.vid, self.cnt)
+        return GridMesh(verts, faces)
 
     @property
     def triangles(self) -> int:

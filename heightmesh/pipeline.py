@@ -20,7 +20,13 @@ from .gridmesh import GridMesh
 DEFAULT_ALPHA = 0.7
 DEFAULT_DELTA_LAMBDA = 2e-4
 DEFAULT_ROUNDS = 3
+# --effort: how much work goes into a small mesh once the bound holds (docs/method.md,
+# "Effort"; the curve of triangles against time is in bench/results.md)
+EFFORTS = (0, 1, 2)
+DEFAULT_EFFORT = 2
 DELTA_D_PER_BOUND = 16.0
+FAST_DELTA_D_PER_BOUND = 128.0  # --effort 0
+BALANCED_DELTA_D_PER_BOUND = 64.0  # --effort 1
 TARGET_DELTA_D_FRACTION = 0.005
 
 
@@ -38,6 +44,7 @@ class MeshOptions:
     levels: int | None = None
     wavelet: str | None = None
     denoise: bool = False
+    effort: int = DEFAULT_EFFORT
     rounds: int = DEFAULT_ROUNDS
 
     def validate(self) -> None:
@@ -49,6 +56,7 @@ class MeshOptions:
         if self.delta_d is None and self.max_error is not None:
             v.derived("max-error", DELTA_D_PER_BOUND * float(self.max_error),
                       f"the default --delta-d ({DELTA_D_PER_BOUND:g} × E)")
+        v.one_of("effort", self.effort, EFFORTS)
         v.unit_interval("alpha", self.alpha)
         v.at_least("max-triangles", self.max_triangles, 2)
         v.at_least("levels", self.levels, 1)
@@ -153,8 +161,11 @@ def _resolve(opts: MeshOptions, prep: Analysed) -> MeshOptions:
     if used.delta_d is None:
         if opts.max_error is not None:
             # detail below 16 x the bound is left to the completion, which places
-            # vertices more economically than edge splits (docs/method.md, Defaults)
-            used.delta_d = DELTA_D_PER_BOUND * float(opts.max_error)
+            # vertices more economically than edge splits (docs/method.md, Defaults);
+            # the lowest effort leaves it more (the levels then cost a fifth)
+            per = (FAST_DELTA_D_PER_BOUND if opts.effort <= 0 else
+                   BALANCED_DELTA_D_PER_BOUND if opts.effort == 1 else DELTA_D_PER_BOUND)
+            used.delta_d = per * float(opts.max_error)
         elif opts.target_error is not None:
             # the criterion already keeps triangles within it from splitting, so
             # a low threshold only refines where the error is still too large
@@ -224,7 +235,7 @@ def _complete(hm, opts: MeshOptions, log: _LevelLog) -> None:
 
     t_start = time.perf_counter()
     complete(hm, float(opts.max_error))
-    clean_up(hm, float(opts.max_error), opts.alpha)
+    clean_up(hm, float(opts.max_error), opts.alpha, effort=opts.effort)
     log(0, "complete", t_start)
 
 
@@ -361,9 +372,8 @@ def mesh(
     capped = False
     if used.max_triangles is not None and hm.triangles > used.max_triangles:
         capped = _cap(hm, used, log, in_region, warnings)
-    final = hm.export()
-    log.hm = hm = None  # the mesh under edit is freed before the final one is sorted
-    final = final.canonical()
+    final = hm.export()  # canonical already
+    log.hm = hm = None  # the mesh under edit is freed before the final evaluation
     t_mesh = time.perf_counter() - t_mesh
 
     emap, summary = _summary(final, analysis, region)

@@ -102,17 +102,17 @@ def cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit):
 
 
 @helper
-def _probe_fails(z, ncols, VI, a, b, c, pr, pc, pz, limit):
-    """True when sample (pr, pc) with height pz lies in triangle (a, b, c) and is
-    surely more than ``limit`` off it: the triangle cannot be used."""
+def _probe_error(z, ncols, VI, a, b, c, pr, pc, pz):
+    """The plane error at sample (pr, pc) of height pz in triangle (a, b, c), or
+    -1 when the sample is outside it."""
     ra, ca, rb, cb, rc, cc = VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC]
     wa = orient(rb, cb, rc, cc, pr, pc)
     wb = orient(rc, cc, ra, ca, pr, pc)
     wc = orient(ra, ca, rb, cb, pr, pc)
     if wa < 0 or wb < 0 or wc < 0:
-        return False
+        return -1.0
     zi = (wa * z[ra * ncols + ca] + wb * z[rb * ncols + cb] + wc * z[rc * ncols + cc]) / (wa + wb + wc)
-    return abs(zi - pz) > limit
+    return abs(zi - pz)
 
 
 @helper
@@ -125,7 +125,8 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
     the errors of the chosen triangles are left in ``terr_t``/``worst_t`` at
     [i, j] for the triangle on ring edge i-j (not in DELAUNAY). A sample
     (pr, pc) of height pz (the removed vertex's; pr < 0 for none) is tried
-    first in every candidate triangle. Returns the optimal max cost (inf if no
+    first in every candidate triangle: its error there bounds the triangle's
+    from below. Returns the optimal max cost (inf if no
     valid triangulation).
     """
     for i in range(k):
@@ -155,8 +156,14 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                 ev = 0.0
                 w = -1
                 if mode != DELAUNAY:
-                    if probe and _probe_fails(z, ncols, VI, a, b, c, pr, pc, pz, plimit):
-                        continue
+                    if probe:
+                        # the removed vertex's own sample: a triangle it rules out is
+                        # not scanned, nor one it shows cannot beat the best so far
+                        pe = _probe_error(z, ncols, VI, a, b, c, pr, pc, pz)
+                        if pe > plimit:
+                            continue
+                        if mode == MIN_ERROR and max(sub, pe - 2.0 * delta) >= best:
+                            continue
                     ev, w = cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit)
                     if ev > limit:
                         continue

@@ -46,6 +46,13 @@ def unit_interval(name: str, value):
     return value
 
 
+def one_of(name: str, value, allowed):
+    """One of ``allowed``."""
+    if value is not None and value not in allowed:
+        raise OptionError(f"{name} must be one of {', '.join(map(str, allowed))}, got {value}")
+    return value
+
+
 def at_least(name: str, value, lowest: int):
     """An integer >= ``lowest``."""
     if value is not None and int(value) < lowest:

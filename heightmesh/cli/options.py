@@ -153,6 +153,11 @@ def mesh_options(f):
         click.option("--wavelet", default=None, callback=_wavelet_opt,
                      help="PyWavelets wavelet name (default a biorthogonal spline wavelet)."),
         click.option("--denoise", is_flag=True, help="Wavelet de-noising before meshing."),
+        click.option("--effort", type=click.IntRange(0, 2), default=None,
+                     help="With --max-error: 2 the most compact mesh [default], 1 one "
+                          "clean-up pass (about a third less time, under 1 % more "
+                          "triangles), 0 the fastest (about 3 % more triangles, still far "
+                          "fewer than hmm's)."),
         click.option("--region", type=click.Path(dir_okay=False), default=None,
                      help="Selective triangulation: GeoJSON polygons (lon/lat) or a mask raster."),
     ])
@@ -187,7 +192,7 @@ def read_kw(band, encoding, z_scale, cell_size, tile=None) -> dict:
 
 def build_options(kw):
     """The :class:`~heightmesh.pipeline.MeshOptions` of the parsed mesh options, checked."""
-    from ..pipeline import DEFAULT_ALPHA, DEFAULT_DELTA_LAMBDA, MeshOptions
+    from ..pipeline import DEFAULT_ALPHA, DEFAULT_DELTA_LAMBDA, DEFAULT_EFFORT, MeshOptions
 
     opts = MeshOptions(
         max_error=kw.get("max_error"),
@@ -201,6 +206,7 @@ def build_options(kw):
         levels=kw.get("levels"),
         wavelet=kw.get("wavelet"),
         denoise=bool(kw.get("denoise")),
+        effort=kw.get("effort") if kw.get("effort") is not None else DEFAULT_EFFORT,
     )
     try:
         opts.validate()
