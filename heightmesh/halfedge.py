@@ -708,6 +708,7 @@ class HalfEdgeMesh:
         self.fixed = np.zeros(len(self.VI), np.uint8)
         self.cnt = np.zeros(NCOUNT, np.int64)
         self.swap_epoch = 0
+        self.removal_epoch = 0
 
     # -- arrays as the kernels take them
     def mesh_args(self):

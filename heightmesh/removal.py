@@ -15,7 +15,7 @@ from .jit import helper, kernel
 
 from .geometry import incircle, min_angle, orient, scan
 from .halfedge import (
-    MAXPOLY, NV, NVLIVE, TA, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
+    MAXPOLY, NV, NVLIVE, TA, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
     link, make_tri, nxt, org, quad, removable_star, set_error, star, twin,
 )
 
@@ -397,12 +397,7 @@ def sym3_eigvals(a00, a01, a02, a11, a12, a22):
 
 
 @helper
-def normal_eigvals(z, ncols, TI, VI, v, sx, sy, ring, tris):
-    """The two smaller eigenvalues of R(v) = (1/k) sum n n^T over v's triangles."""
-    k, closed = star(TI, VI, v, ring, tris)
-    if k < 3:
-        return INF, INF
-    nt = k if closed else k - 1
+def _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy):
     r00 = r01 = r02 = r11 = r12 = r22 = 0.0
     for q in range(nt):
         nx, ny, nz = _normal(z, ncols, TI, VI, tris[q], sx, sy)
@@ -416,10 +411,23 @@ def normal_eigvals(z, ncols, TI, VI, v, sx, sy, ring, tris):
     return e0, e1
 
 
+@helper
+def normal_eigvals(z, ncols, TI, VI, v, sx, sy, ring, tris):
+    """The two smaller eigenvalues of R(v) = (1/k) sum n n^T over v's triangles."""
+    k, closed = star(TI, VI, v, ring, tris)
+    if k < 3:
+        return INF, INF
+    return _star_eigvals(z, ncols, TI, VI, tris, k if closed else k - 1, sx, sy)
+
+
 @kernel
 def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambda, bound, sx, sy,
-                  fixed, hbound):
-    """Remove every vertex whose two smaller normal eigenvalues are below delta_lambda."""
+                  fixed, hbound, since):
+    """Remove every vertex whose two smaller normal eigenvalues are below delta_lambda.
+
+    A vertex none of whose triangles was made at epoch ``since`` or later kept
+    its star since the last pass, which did not remove it: it is not looked at.
+    """
     scratch = new_scratch()
     cache = new_cache(0)
     ring = scratch[0]
@@ -429,7 +437,18 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
     for v in range(nv):
         if VI[v, VHE] < 0 or fixed[v]:
             continue
-        l0, l1 = normal_eigvals(z, ncols, TI, VI, v, sx, sy, ring, tris)
+        k, closed = star(TI, VI, v, ring, tris)
+        if k < 3:
+            continue
+        nt = k if closed else k - 1
+        new = False
+        for q in range(nt):
+            if TI[tris[q], TSTAMP] >= since:
+                new = True
+                break
+        if not new:
+            continue
+        l0, l1 = _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy)
         if l0 < delta_lambda and l1 < delta_lambda:
             if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
                              DELAUNAY, sx, sy, hbound, scratch, cache):
@@ -438,9 +457,12 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
 
 
 def remove_flat_vertices(hm, delta_lambda: float, bound: float = -1.0) -> int:
-    """The paper's removal pass over ``hm``; fixed vertices stay."""
+    """The paper's removal pass over ``hm``; fixed vertices stay. Vertices whose
+    star is the same as at the last pass are not looked at again."""
+    since = hm.removal_epoch
+    hm.removal_epoch = hm.new_epoch()
     return int(_removal_pass(*hm.mesh_args(), float(delta_lambda), float(bound), hm.sx, hm.sy,
-                             hm.fixed, hm.bound))
+                             hm.fixed, hm.bound, since))
 
 
 @kernel
