@@ -487,7 +487,41 @@ def first_run_costs(path, bound, cold):
             shutil.rmtree(tmp, ignore_errors=True)
     w, _, rc, _ = child([str(Path(py).parent / "heightmesh"), "--version"])
     res["heightmesh_version_cmd_s"] = w if rc == 0 else None
+    res["tiny"] = tiny_command(runs=7)
     return res
+
+
+def tiny_pgm(path, n=33, seed=0):
+    """A small smooth raster (8-bit PGM, read by heightmesh's own reader)."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:n, 0:n] / n
+    z = 100 + 60 * np.sin(3 * x + rng.uniform()) * np.cos(2 * y) + rng.normal(0, 2, (n, n))
+    z = np.clip(np.round(z), 0, 255).astype(np.uint8)
+    with open(path, "wb") as fh:
+        fh.write(f"P5\n{n} {n}\n255\n".encode())
+        fh.write(z.tobytes())
+    return path
+
+
+def tiny_command(runs=7):
+    """The whole command on a tiny raster against the import floor (`python -c "import
+    numpy, numba"`), run alternately in this run: medians of ``runs``."""
+    py = sys.executable
+    src = tiny_pgm(OUT / "tiny.pgm")
+    cmd = [str(Path(py).parent / "heightmesh"), "mesh", str(src), "--max-error", "5", "-o",
+           str(OUT / "tiny.ply"), "-q"]
+    floor_cmd = [py, "-c", "import numpy, numba"]
+    child(cmd)  # any compiling happens before the clock
+    tc, tf = [], []
+    for _ in range(runs):
+        w, _, rc, tail = child(cmd)
+        if rc != 0:
+            return {"error": f"exit {rc}: {' | '.join(tail)}"}
+        tc.append(w)
+        w, _, rc, _ = child(floor_cmd)
+        tf.append(w)
+    return {"raster": "33 x 33 PGM", "command_s": median(tc), "import_floor_s": median(tf),
+            "all_command_s": tc, "all_floor_s": tf}
 
 
 # --------------------------------------------------------------------------- the cases
@@ -570,13 +604,41 @@ def run_martini(inp, bound, args, do_x, martini_cache):
     return r
 
 
+class LevelReportClock:
+    """Seconds spent in the per-level report figures (pipeline._LevelLog) during a run."""
+
+    def __init__(self):
+        from heightmesh import pipeline
+
+        self.seconds = 0.0
+        self._orig = pipeline._LevelLog.__call__
+        clock = self
+
+        def timed(log, *a, **k):
+            t0 = time.perf_counter()
+            try:
+                return clock._orig(log, *a, **k)
+            finally:
+                clock.seconds += time.perf_counter() - t0
+
+        pipeline._LevelLog.__call__ = timed
+
+
+MAIN_INPUTS = ("crater", "fuji")  # plus every fBm: the cases the speed targets name
+
+
+def main_case(inp):
+    return inp["name"] in MAIN_INPUTS or inp["kind"] == "fbm"
+
+
 def run_heightmesh(inp, bi, bound, args, do_x, tmpdir, budget):
-    from heightmesh.pipeline import MeshOptions, mesh
+    import numba
+    from heightmesh.pipeline import DEFAULT_EFFORT, EFFORTS, MeshOptions, mesh
 
     field = inp["field"]
     samples = field.valid_samples
     proj = budget.project(bi, samples)
-    r = {"projected_seconds": proj}
+    r = {"projected_seconds": proj, "threads": numba.get_num_threads()}
     # the 4097² and other huge cases: 1 m bound (the scale target) first; others only if cheap
     if proj is not None and proj > budget.left():
         r["skipped"] = (f"projected {proj:.0f} s from the slowest seconds-per-sample seen so "
@@ -596,14 +658,42 @@ def run_heightmesh(inp, bi, bound, args, do_x, tmpdir, budget):
     single = proj is not None and proj > args.single_above and plain
     if not single:
         opts = MeshOptions(max_error=bound)
+        clock = LevelReportClock()
         ts, res = timed_runs(lambda: mesh(field, opts), args.runs, args.rep_seconds)
         budget.note(bi, min(ts), samples)
         gm = res.mesh
         r.update({"inproc_seconds": median(ts), "inproc_runs": len(ts), "inproc_all": ts,
+                  "level_report_share": clock.seconds / sum(ts) if sum(ts) else None,
                   "mode": "in-process runs + command runs",
                   "stages": {l["stage"] + str(l["level"]): l["seconds"] for l in res.levels}})
         del res
         r.update(measure(gm, field, bound, do_x))
+        if main_case(inp):
+            # one thread (hmm is single-threaded), and the effort curve
+            n_all = numba.get_num_threads()
+            numba.set_num_threads(1)
+            try:
+                t1, _ = timed_runs(lambda: mesh(field, opts), max(1, args.runs // 2),
+                                   args.rep_seconds / 2)
+            finally:
+                numba.set_num_threads(n_all)
+            r["inproc_seconds_1thread"] = median(t1)
+            curve = {}
+            for eff in EFFORTS:
+                if eff == DEFAULT_EFFORT:
+                    curve[eff] = {"triangles": gm.n_triangles, "seconds": r["inproc_seconds"],
+                                  "sliver_share": r["sliver_share"],
+                                  "max_error": r["max_error"]}
+                    continue
+                te, re_ = timed_runs(lambda: mesh(field, MeshOptions(max_error=bound,
+                                                                     effort=eff)),
+                                     max(1, args.runs // 2), args.rep_seconds / 2)
+                share, _ = sliver_share(re_.mesh)
+                curve[eff] = {"triangles": re_.mesh.n_triangles, "seconds": median(te),
+                              "sliver_share": share, "max_error": re_.summary["max_error"],
+                              "breaks_bound": breaks(re_.summary["max_error"], bound, field)}
+                del re_
+            r["effort_curve"] = curve
         r["command"] = child_runs(cmd, args.runs, args.rep_seconds)
         if os.path.exists(out) and inp["encoding"] is None and plain:
             cli_gm, _ = ply_to_gridmesh(out, field.z)
@@ -715,100 +805,175 @@ def plot(inp_name, cases, curves, path):
 
 # --------------------------------------------------------------------------- report
 
+def load_reference():
+    p = HERE / "reference.json"
+    return json.loads(p.read_text())["cases"] if p.exists() else {}
+
+
+def allowed_time(hmm_s, factor):
+    """The in-process target: factor x hmm, or hmm + 0.1 s, whichever is larger."""
+    return max(factor * hmm_s, hmm_s + 0.1)
+
+
 def verdicts(results):
     cases = results["cases"]
+    ref = load_reference()
     v = []
 
     def by(name):
         return [c for c in cases if c["input"] == name]
 
-    # 1. triangles at equal measured max error on the real DEMs
-    eq = [(c["input"], c["bound"], c["ratios"].get("triangles_equal_error"))
-          for c in cases if c["kind"] == "dem"]
-    vals = [x for _, _, x in eq if x is not None]
-    missing = [f"{n}@{b:g}" for n, b, x in eq if x is None]
-    if vals:
-        worst = max(vals)
-        gm = geomean(vals)
-        ok1 = worst <= 1.0 and not missing
-        v.append(("Triangles at equal measured max error, crater + fuji, every bound: no case "
-                  "above 1.0× hmm", "MET" if ok1 else "NOT MET",
-                  f"worst {worst:.2f}× over {len(vals)} cases"
-                  + (f"; not measured: {', '.join(missing)}" if missing else "")))
-        v.append(("… geometric mean ≤ 0.6× hmm (stretch 0.5×)",
-                  ("MET (stretch met)" if gm <= 0.5 else "MET") if gm <= 0.6 and not missing
-                  else "NOT MET", f"geometric mean {gm:.2f}×"))
-    else:
-        v.append(("Triangles at equal measured max error on crater and fuji", "NOT MEASURED",
-                  "no heightmesh result on the real DEMs"))
-    # 2. slivers
-    sl = [(c["heightmesh"].get("sliver_share"), c["hmm"].get("sliver_share")) for c in cases
-          if c["kind"] == "dem" and "sliver_share" in c["heightmesh"]]
+    def key(c):
+        return f"{c['input']}@{c['bound']:g}"
+
+    # 1. triangles against the build before the speed work, default effort
+    ups = []
+    for c in cases:
+        hm = c["heightmesh"]
+        r0 = ref.get(key(c))
+        if r0 and "triangles" in hm:
+            ups.append((hm["triangles"] / r0["triangles"] - 1.0, key(c)))
+    if ups:
+        worst = max(ups)
+        over = [f"{k} {100 * d:+.2f} %" for d, k in sorted(ups, reverse=True) if d > 0.005]
+        v.append(("Triangles at the default effort: no case more than 0.5 % above the build "
+                  "before the speed work (bench/reference.json)",
+                  "MET" if not over else "NOT MET",
+                  f"worst {worst[1]} {100 * worst[0]:+.2f} %, median "
+                  f"{100 * float(np.median([d for d, _ in ups])):+.2f} % over {len(ups)} cases"
+                  + (f"; above: {', '.join(over)}" if over else "")))
+    # 2. triangles at equal measured max error against hmm (crater, fuji)
+    eq = [c["ratios"].get("triangles_equal_error") for c in cases if c["kind"] == "dem"]
+    eq = [x for x in eq if x is not None]
+    if eq:
+        v.append(("Triangles at equal measured max error against hmm, crater + fuji",
+                  "MET" if max(eq) <= 1.0 else "NOT MET",
+                  f"geometric mean {geomean(eq):.2f}×, worst {max(eq):.2f}× over {len(eq)} cases"))
+    # 3. slivers
+    sl = [c["heightmesh"].get("sliver_share") for c in cases if c["kind"] == "dem"
+          and "sliver_share" in c["heightmesh"]]
     if sl:
-        hm_s = float(np.mean([a for a, _ in sl]))
-        hmm_s = float(np.mean([b for _, b in sl]))
-        v.append((f"Share of slivers (minimum angle < {SLIVER_DEG:g}°) beside hmm's, real DEMs",
-                  "LOWER" if hm_s < hmm_s else "NOT LOWER",
-                  f"heightmesh {100 * hm_s:.2f} % vs hmm {100 * hmm_s:.2f} % (mean over cases)"))
-    # 3. in-process speed within 3× of hmm on crater and the 2049² fBm
-    for name in ("crater", "fbm2049"):
-        cs = by(name)
-        rs = [c["ratios"].get("inproc_time") for c in cs]
-        if not cs:
-            v.append((f"In-process time within 3× of hmm on {name}, every bound",
-                      "NOT MEASURED", f"{name} not in this run"))
+        m = float(np.mean(sl))
+        v.append(("Slivers (smallest angle < 5°) on the real DEMs not above 1.85 % (the build "
+                  "before)", "MET" if m <= 0.0185 else "NOT MET",
+                  f"{100 * m:.2f} % (mean over {len(sl)} cases; hmm "
+                  f"{100 * float(np.mean([c['hmm'].get('sliver_share', 0) for c in cases if c['kind'] == 'dem'])):.2f} %)"))
+    # 4. in-process time, default effort, all cores
+    main = [c for c in cases if c["input"] in ("crater", "fuji", "fbm2049")]
+    rows = []
+    for c in main:
+        hs = c["hmm"].get("inproc_seconds")
+        ms = c["heightmesh"].get("inproc_seconds")
+        if hs is None or ms is None:
+            rows.append((key(c), None, None, None))
             continue
-        got = [x for x in rs if x is not None]
-        miss = [c["bound"] for c, x in zip(cs, rs) if x is None]
-        status = ("MET" if got and max(got) <= 3 and not miss else
-                  "NOT MET" if got and max(got) > 3 else "NOT MEASURED")
-        detail = (f"ratios {', '.join(f'{x:.1f}×' for x in got)}" if got else "no ratio")
-        if miss:
-            pr = [c["heightmesh"].get("projected_seconds") for c in cs
-                  if c["ratios"].get("inproc_time") is None]
-            hs = [c["hmm"].get("inproc_seconds") for c in cs
-                  if c["ratios"].get("inproc_time") is None]
-            pj = [f"{p / h:.0f}×" for p, h in zip(pr, hs) if p and h]
-            detail += (f"; not run at {', '.join(f'{b:g}' for b in miss)}"
-                       + (f" (projected ≈ {', '.join(pj)})" if pj else ""))
-        v.append((f"In-process time within 3× of hmm on {name}, every bound", status, detail))
-    # 4. whole command within 3× of the peer script
-    cr = [(c["input"], c["bound"], c["ratios"].get("command_time")) for c in cases]
-    got = [x for _, _, x in cr if x is not None]
+        rows.append((key(c), ms / hs, ms / allowed_time(hs, 3.0), ms / allowed_time(hs, 5.0)))
+    got = [r for r in rows if r[1] is not None]
     if got:
-        w = max(cr, key=lambda t: t[2] or -1)
-        v.append(("Whole-command time within 3× of the peer script (every case run)",
-                  "MET" if max(got) <= 3 else "NOT MET",
-                  f"worst {w[2]:.1f}× ({w[0]} @ {w[1]:g}); best {min(got):.1f}×; "
-                  f"{len(got)} cases"))
-    # 5. scale
+        worst = max(got, key=lambda r: r[2])
+        v.append(("In-process time, default effort, all cores: ≤ 3× hmm (or ≤ hmm + 0.1 s) on "
+                  "every crater, fuji and fBm 2049² case",
+                  "MET" if worst[2] <= 1.0 else "NOT MET",
+                  "; ".join(f"{k} {x:.1f}×" for k, x, _, _ in got)
+                  + (f"; worst {worst[0]}: {worst[2]:.2f}× the allowance" if worst[2] > 1 else "")
+                  + ("; not run: " + ", ".join(k for k, x, _, _ in rows if x is None)
+                     if len(got) < len(rows) else "")))
+        w5 = max(got, key=lambda r: r[3])
+        v.append(("… resolve threshold: no such case above 5× hmm (or hmm + 0.1 s)",
+                  "MET" if w5[3] <= 1.0 else "NOT MET",
+                  f"worst {w5[0]} at {w5[3]:.2f}× the 5× allowance"))
+        st = [r for r in got if r[1] <= 1.5]
+        v.append(("… stretch: ≤ 1.5× hmm", "MET" if len(st) == len(got) else "NOT MET",
+                  f"{len(st)} of {len(got)} cases"))
+    # 5. fastest effort
+    fast = []
+    for c in cases:
+        cur = c["heightmesh"].get("effort_curve")
+        if not cur or c["input"] not in ("crater", "fuji", "fbm2049", "fbm1025"):
+            continue
+        e0 = cur.get(0) or cur.get("0")
+        hs = c["hmm"].get("inproc_seconds")
+        if e0 and hs:
+            fast.append((key(c), e0["seconds"] / hs, e0["triangles"] / c["hmm"]["triangles"],
+                         e0["seconds"] / allowed_time(hs, 1.5)))
+    if fast:
+        ok = all(r[3] <= 1.0 and r[2] < 1.0 for r in fast)
+        v.append(("Fastest effort (0): ≤ 1.5× hmm in process (or hmm + 0.1 s) with fewer "
+                  "triangles than hmm", "MET" if ok else "NOT MET",
+                  "; ".join(f"{k} {t:.2f}× time, {n:.2f}× triangles" for k, t, n, _ in fast)))
+    # 6. whole command on crater and fuji
+    fr = results.get("first_run") or {}
+    tiny = fr.get("tiny") or {}
+    rows = []
+    for c in cases:
+        if c["input"] not in ("crater", "fuji"):
+            continue
+        hc = (c["heightmesh"].get("command") or {}).get("seconds")
+        pc = (c["hmm"].get("command") or {}).get("seconds")
+        if hc is None or pc is None:
+            continue
+        allow = max(2.0 * pc, (tiny.get("command_s") or 0.0) + c["heightmesh"]["inproc_seconds"])
+        rows.append((key(c), hc / pc, hc / allow))
+    if rows:
+        worst = max(rows, key=lambda r: r[2])
+        v.append(("Whole command on crater and fuji: ≤ 2× the peer script, or ≤ the tiny "
+                  "raster's command time + the in-process time",
+                  "MET" if worst[2] <= 1.0 else "NOT MET",
+                  "; ".join(f"{k} {x:.1f}×" for k, x, _ in rows)
+                  + (f"; worst {worst[0]} at {worst[2]:.2f}× its allowance" if worst[2] > 1 else "")))
+    # 7. tiny raster
+    if tiny.get("command_s") is not None:
+        d = tiny["command_s"] - tiny["import_floor_s"]
+        v.append(("Tiny raster (33 × 33 PGM): the command within 0.25 s of the import floor "
+                  "(python -c \"import numpy, numba\", same run)",
+                  "MET" if d <= 0.25 else "NOT MET",
+                  f"{tiny['command_s']:.2f} s against {tiny['import_floor_s']:.2f} s: {d:+.2f} s"))
+    # 8. 4097²
     big = [c for c in by("fbm4097") if abs(c["bound"] - 1.0) < 1e-9]
-    if big and "inproc_seconds" in big[0]["heightmesh"]:
-        h = big[0]["heightmesh"]
-        rss = (h.get("command") or {}).get("peak_rss_bytes")
-        ok = h["inproc_seconds"] < 10 and rss is not None and rss < 2 * 2 ** 30
-        v.append(("4097² fBm at 1 m in under 10 s with under 2 GB peak memory",
-                  "MET" if ok else "NOT MET",
-                  f"{h['inproc_seconds']:.1f} s in-process, "
-                  f"{(h.get('command') or {}).get('seconds', float('nan')):.1f} s command, "
-                  f"peak RSS {rss / 2 ** 30:.2f} GiB" if rss else f"{h['inproc_seconds']:.1f} s"))
+    if big and (big[0]["heightmesh"].get("command") or {}).get("seconds"):
+        hc = big[0]["heightmesh"]["command"]
+        pc = big[0]["hmm"].get("command") or {}
+        t = hc["seconds"] / pc["seconds"] if pc.get("seconds") else None
+        m = hc["peak_rss_bytes"] / pc["peak_rss_bytes"] if pc.get("peak_rss_bytes") else None
+        bps = hc["peak_rss_bytes"] / big[0]["samples"]
+        ok = t is not None and t <= 2 and m is not None and m <= 1.3 and bps <= 100
+        v.append(("4097² fBm at 1 m, whole command: ≤ 2× hmm's time, ≤ 1.3× its peak memory, "
+                  "≤ 100 bytes per sample", "MET" if ok else "NOT MET",
+                  f"{hc['seconds']:.1f} s vs {pc.get('seconds', float('nan')):.1f} s "
+                  f"({t:.2f}×), peak {hc['peak_rss_bytes'] / 2 ** 30:.2f} GiB vs "
+                  f"{pc.get('peak_rss_bytes', 0) / 2 ** 30:.2f} GiB ({m:.2f}×), {bps:.0f} B/sample"))
+        v.append(("… resolve threshold: the 4097² command not above 5× hmm's",
+                  "MET" if t is not None and t <= 5 else "NOT MET", f"{t:.2f}×"))
     else:
-        pr = big[0]["heightmesh"].get("projected_seconds") if big else None
-        v.append(("4097² fBm at 1 m in under 10 s with under 2 GB peak memory", "NOT MEASURED",
-                  ("not run: " + big[0]["heightmesh"].get("skipped", "")) if big
-                  else "4097² not in this run (--sizes)"))
-    # 6. time per sample 4097² vs 1025² (1 m bound)
+        v.append(("4097² fBm at 1 m, whole command", "NOT MEASURED",
+                  "4097² not in this run (--sizes)" if not big else
+                  big[0]["heightmesh"].get("skipped") or big[0]["heightmesh"].get("error", "")))
+    # 9. cold compile
+    cold = fr.get("heightmesh_cold_cache") or {}
+    warm = fr.get("heightmesh_warm_cache") or {}
+    if "first_s" in cold and "first_s" in warm:
+        cs = cold["first_s"] - warm["first_s"]
+        v.append(("First run after an install (cold cache): ≤ 15 s of compiling",
+                  "MET" if cs <= 15 else "NOT MET",
+                  f"{cs:.1f} s (first mesh {cold['first_s']:.1f} s cold, {warm['first_s']:.2f} s "
+                  "warm)"))
+    # 10. scaling
     a = [c for c in by("fbm1025") if abs(c["bound"] - 1.0) < 1e-9]
     if a and big and "inproc_seconds" in a[0]["heightmesh"] and \
-            "inproc_seconds" in big[0]["heightmesh"]:
-        pa = a[0]["heightmesh"]["inproc_seconds"] / a[0]["samples"]
-        pb = big[0]["heightmesh"]["inproc_seconds"] / big[0]["samples"]
-        v.append(("Time per sample at 4097² ≤ 1.5× that at 1025² (1 m bound)",
-                  "MET" if pb <= 1.5 * pa else "NOT MET",
-                  f"{1e6 * pb:.2f} µs vs {1e6 * pa:.2f} µs per sample ({pb / pa:.2f}×)"))
-    else:
-        v.append(("Time per sample at 4097² ≤ 1.5× that at 1025² (1 m bound)", "NOT MEASURED",
-                  "needs heightmesh runs at 1025² and 4097², 1 m"))
+            "inproc_seconds" in big[0]["heightmesh"] and "triangles" in big[0]["heightmesh"]:
+        pa = a[0]["heightmesh"]["inproc_seconds"] / a[0]["heightmesh"]["triangles"]
+        pb = big[0]["heightmesh"]["inproc_seconds"] / big[0]["heightmesh"]["triangles"]
+        v.append(("Scaling: time per output triangle at 4097² within 1.2× of 1025² (1 m)",
+                  "MET" if pb <= 1.2 * pa else "NOT MET",
+                  f"{1e6 * pb:.2f} µs vs {1e6 * pa:.2f} µs per triangle ({pb / pa:.2f}×)"))
+    # 11. per-level reports
+    shares = [(c["heightmesh"]["level_report_share"], key(c)) for c in cases
+              if c["heightmesh"].get("level_report_share") is not None]
+    if shares:
+        w = max(shares)
+        v.append(("Per-level reports ≤ 2 % of a run", "MET" if w[0] <= 0.02 else "NOT MET",
+                  f"worst {w[1]} {100 * w[0]:.1f} %, median "
+                  f"{100 * float(np.median([x for x, _ in shares])):.1f} %"))
     return v
 
 
@@ -903,8 +1068,9 @@ def write_md(results, path):
     if fr:
         L.append(f"Input {Path(fr['input']).name}, bound {fr['bound']:g}. *import* = the "
                  "imports a run needs; *first*/*second* = the first and second mesh in the same "
-                 "process. The numba cache normally lives in heightmesh/__pycache__ (*warm*); "
-                 "*cold* points NUMBA_CACHE_DIR at an empty directory, so every kernel compiles.\n")
+                 "process. The kernels are normally loaded from the per-user cache (*warm*); "
+                 "*cold* points NUMBA_CACHE_DIR at an empty directory, so every kernel compiles "
+                 "(the compile time is the cold first run less the warm one).\n")
         L.append("| tool | import s | first run s | second run s |")
         L.append("|---|---|---|---|")
         for k, lab in (("pydelatin", "hmm (pydelatin)"), ("heightmesh_warm_cache",
@@ -920,6 +1086,44 @@ def write_md(results, path):
                          f"{d['second_s']:.2f} |")
         if fr.get("heightmesh_version_cmd_s") is not None:
             L.append(f"\n`heightmesh --version` as a command: {fr['heightmesh_version_cmd_s']:.2f} s.")
+        tiny = fr.get("tiny") or {}
+        if tiny.get("command_s") is not None:
+            L.append(f"\nTiny raster ({tiny['raster']}, `--max-error 5`, PLY out) as a command: "
+                     f"{tiny['command_s']:.2f} s (median of {len(tiny['all_command_s'])}), "
+                     f"against `python -c \"import numpy, numba\"` {tiny['import_floor_s']:.2f} s "
+                     "in the same run, alternating.")
+        L.append("")
+    curves = [(c, c["heightmesh"]["effort_curve"]) for c in results["cases"]
+              if c["heightmesh"].get("effort_curve")]
+    if curves:
+        L.append("## Effort: triangles against time (in process, all cores)\n")
+        L.append("`--effort 2` is the default. *× hmm* compares with pydelatin in the same run.\n")
+        L.append("| input | bound | effort | triangles | × hmm | seconds | × hmm | slivers |")
+        L.append("|---|---|---|---|---|---|---|---|")
+        for c, cur in curves:
+            hp = c["hmm"]
+            for eff in sorted(cur, key=int):
+                d = cur[eff]
+                L.append(f"| {c['input']} | {c['bound']:g} | {eff} | {fmt(d['triangles'])} | "
+                         f"{fmt_x(ratio(d['triangles'], hp.get('triangles')))} | "
+                         f"{fmt(d['seconds'])} | {fmt_x(ratio(d['seconds'], hp.get('inproc_seconds')))} | "
+                         f"{100 * d['sliver_share']:.2f} % |")
+        L.append("")
+        L.append("## One thread and all cores (in process, default effort)\n")
+        L.append("hmm is single-threaded. *threads* = the all-core count this run had.\n")
+        L.append("| input | bound | hmm s | heightmesh 1 thread s | × hmm | all cores s | × hmm | "
+                 "threads | per-level reports |")
+        L.append("|---|---|---|---|---|---|---|---|---|")
+        for c, _ in curves:
+            hm, hp = c["heightmesh"], c["hmm"]
+            share = hm.get("level_report_share")
+            L.append(f"| {c['input']} | {c['bound']:g} | {fmt(hp.get('inproc_seconds'))} | "
+                     f"{fmt(hm.get('inproc_seconds_1thread'))} | "
+                     f"{fmt_x(ratio(hm.get('inproc_seconds_1thread'), hp.get('inproc_seconds')))} | "
+                     f"{fmt(hm.get('inproc_seconds'))} | "
+                     f"{fmt_x(ratio(hm.get('inproc_seconds'), hp.get('inproc_seconds')))} | "
+                     f"{hm.get('threads', '–')} | "
+                     f"{'–' if share is None else f'{100 * share:.1f} %'} |")
         L.append("")
     L.append("## Notes\n")
     for n in results["notes"]:

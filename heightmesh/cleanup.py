@@ -346,7 +346,7 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     return removed
 
 
-TILE = 32  # samples a side of the tiles the clean-up runs in (fixed: results do not
+TILE = 192  # samples a side of the tiles the clean-up runs in (fixed: results do not
 # depend on how many threads run them)
 
 

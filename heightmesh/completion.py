@@ -23,10 +23,10 @@ STACK = 4096
 
 
 @helper
-def _drop(hkey, heap, hpos, cnt, t):
+def _drop(hkey, htie, heap, hpos, cnt, t):
     """Take triangle t out of the queue (or out of the pending list) before it dies."""
     if hpos[t] >= 0:
-        heap_remove(hkey, heap, hpos, cnt, t)
+        heap_remove(hkey, htie, heap, hpos, cnt, t)
     hpos[t] = -1
 
 
@@ -40,7 +40,7 @@ def _pend(hpos, pend, npend, t):
 
 
 @helper
-def _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack, e0):
+def _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, e0):
     """Lawson flips from half-edge e0 until every touched edge is locally Delaunay."""
     n = 1
     stack[0] = e0
@@ -59,8 +59,8 @@ def _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack, e0):
             continue
         if not convex(TI, VI, e):
             continue
-        _drop(hkey, heap, hpos, cnt, e >> 2)
-        _drop(hkey, heap, hpos, cnt, f >> 2)
+        _drop(hkey, htie, heap, hpos, cnt, e >> 2)
+        _drop(hkey, htie, heap, hpos, cnt, f >> 2)
         g = flip(TI, VI, free, cnt, e)
         t1 = g >> 2
         t2 = twin(TI, g) >> 2
@@ -74,22 +74,22 @@ def _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack, e0):
 
 
 @helper
-def _queue(TI, terr, cnt, hkey, heap, hpos, bound):
+def _queue(TI, terr, cnt, hkey, htie, heap, hpos, bound):
     """The completion's queue: every live triangle above the bound."""
     cnt[NHEAP] = 0
     for t in range(cnt[NT]):
         hpos[t] = -1
         if TI[t, TA] >= 0 and terr[t] > bound:
-            heap_push(hkey, heap, hpos, cnt, t, terr[t])
+            heap_push(hkey, htie, heap, hpos, cnt, t, terr[t], TI[t, TWORST])
 
 
 @kernel
-def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, hkey, heap, hpos, fixed, bound,
+def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, hkey, htie, heap, hpos, fixed, bound,
               fresh):
     """Insert worst samples until every triangle is within ``bound``: DONE, or
     GROW when the arrays need room (call again after growing them)."""
     if fresh:
-        _queue(TI, terr, cnt, hkey, heap, hpos, bound)
+        _queue(TI, terr, cnt, hkey, htie, heap, hpos, bound)
     cap_t = TI.shape[0]
     cap_v = VI.shape[0]
     pend = np.empty(4 * STACK, np.int32)
@@ -105,46 +105,46 @@ def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, hkey, heap, hpo
         c = p - r * ncols
         k, on = locate(TI, VI, t, r, c)
         if on < 0 or on > 1 or vid[p] >= 0:
-            heap_remove(hkey, heap, hpos, cnt, t)  # cannot happen in a valid state
+            heap_remove(hkey, htie, heap, hpos, cnt, t)  # cannot happen in a valid state
             continue
         e = 4 * t + k
         if (on == 1 and twin(TI, e) < 0 and fixed[org(TI, e)]
                 and fixed[org(TI, e + 1 if k != 2 else e - 2)]):
             # a border edge between two fixed vertices stays whole; a border
             # within the bound never asks for it (docs/method.md, "Fixed vertices")
-            heap_remove(hkey, heap, hpos, cnt, t)
+            heap_remove(hkey, htie, heap, hpos, cnt, t)
             cnt[NREFUSED] += 1
             continue
         v = add_vertex(VI, vid, cnt, ncols, r, c)
         npend = 0
         if on == 0:
-            _drop(hkey, heap, hpos, cnt, t)
+            _drop(hkey, htie, heap, hpos, cnt, t)
             t0, t1, t2 = split_triangle(TI, VI, free, cnt, t, v)
             npend = _pend(hpos, pend, npend, t0)
             npend = _pend(hpos, pend, npend, t1)
             npend = _pend(hpos, pend, npend, t2)
-            npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack, 4 * t0)
-            npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack, 4 * t1)
-            npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack, 4 * t2)
+            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, 4 * t0)
+            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, 4 * t1)
+            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, 4 * t2)
         else:
             f = twin(TI, e)
-            _drop(hkey, heap, hpos, cnt, t)
+            _drop(hkey, htie, heap, hpos, cnt, t)
             if f >= 0:
-                _drop(hkey, heap, hpos, cnt, f >> 2)
+                _drop(hkey, htie, heap, hpos, cnt, f >> 2)
             t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, e, v)
             npend = _pend(hpos, pend, npend, t0)
             npend = _pend(hpos, pend, npend, t1)
             if t2 >= 0:
                 npend = _pend(hpos, pend, npend, t2)
                 npend = _pend(hpos, pend, npend, t3)
-            npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack,
+            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
                               4 * t0 + 2)
-            npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack,
+            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
                               4 * t1 + 1)
             if t2 >= 0:
-                npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack,
+                npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
                                   4 * t2 + 2)
-                npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack,
+                npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
                                   4 * t3 + 1)
         # flush: scan the survivors, queue those above the bound
         for i in range(npend):
@@ -156,7 +156,7 @@ def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, hkey, heap, hpo
                 continue
             set_error(z, zs, ncols, delta, TI, terr, VI, u, bound)
             if terr[u] > bound:
-                heap_push(hkey, heap, hpos, cnt, u, terr[u])
+                heap_push(hkey, htie, heap, hpos, cnt, u, terr[u], TI[u, TWORST])
     return DONE
 
 
@@ -167,6 +167,7 @@ def _insert(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, flats, bound, leg
     out = np.full(flats.shape[0], -1, np.int64)
     heap = np.zeros(1, np.int32)
     hkey = np.zeros(1, np.float64)
+    htie = np.zeros(1, np.int32)
     hpos = np.full(TI.shape[0], -1, np.int32)
     pend = np.empty(4 * STACK, np.int32)
     stack = np.empty(STACK, np.int32)
@@ -191,7 +192,7 @@ def _insert(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, flats, bound, leg
             npend = _pend(hpos, pend, npend, t2)
             if legal:
                 for g in (4 * t0, 4 * t1, 4 * t2):
-                    npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack, g)
+                    npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, g)
         else:
             t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, 4 * t + k, v)
             npend = _pend(hpos, pend, npend, t0)
@@ -200,14 +201,14 @@ def _insert(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, flats, bound, leg
                 npend = _pend(hpos, pend, npend, t2)
                 npend = _pend(hpos, pend, npend, t3)
             if legal:
-                npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack,
+                npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
                                   4 * t0 + 2)
-                npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack,
+                npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
                                   4 * t1 + 1)
                 if t2 >= 0:
-                    npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack,
+                    npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
                                       4 * t2 + 2)
-                    npend = _legalize(TI, VI, free, cnt, hkey, heap, hpos, pend, npend, stack,
+                    npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
                                       4 * t3 + 1)
         for q in range(npend):
             u = pend[q]
@@ -240,17 +241,19 @@ def complete(hm, bound: float) -> None:
         hm.rescan(bound)
     heap = np.zeros(len(hm.TI), np.int32)
     hkey = np.zeros(len(hm.TI), np.float64)
+    htie = np.zeros(len(hm.TI), np.int32)
     hpos = np.full(len(hm.TI), -1, np.int32)
     hm.cnt[NREFUSED] = 0
     fresh = True
     while True:
-        rc = _complete(*hm.mesh_args(), hkey, heap, hpos, hm.fixed, bound, fresh)
+        rc = _complete(*hm.mesh_args(), hkey, htie, heap, hpos, hm.fixed, bound, fresh)
         fresh = False
         if rc != GROW:
             break
         hm.ensure(64, len(hm.TI) // 2)
         heap = _grown(heap, len(hm.TI), 0)
         hkey = _grown(hkey, len(hm.TI), 0.0)
+        htie = _grown(htie, len(hm.TI), 0)
         hpos = _grown(hpos, len(hm.TI), -1)
     _refused(hm, bound)
 

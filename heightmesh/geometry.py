@@ -15,6 +15,7 @@ from .evaluation import _interp, _setup, _sort3, _span
 # The fast scan's error differs from the evaluator's by less than
 # DELTA_PER_HEIGHT * (largest |height|); docs/method.md derives the bound.
 DELTA_PER_HEIGHT = 2.0 ** -44
+EXACT_BOX = 64  # samples in a triangle's bounding box below which the exact scan is used
 
 
 def scan_delta(z: np.ndarray) -> float:
@@ -128,6 +129,11 @@ def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
     cb = np.int64(cb)
     rc = np.int64(rc)
     cc = np.int64(cc)
+    if (max(ra, max(rb, rc)) - min(ra, min(rb, rc)) + 1) * (
+            max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
+        # a small triangle: the set-up dominates, and the evaluator's own
+        # arithmetic costs no more (and breaks ties as the evaluator does)
+        return exact_scan(z, zs, ncols, ra, ca, rb, cb, rc, cc)
     za = z[ra * ncols + ca]
     zb = z[rb * ncols + cb]
     zc = z[rc * ncols + cc]
@@ -172,6 +178,10 @@ def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
     hrem = np.int64(0)
     best = 0.0
     worst = -1
+    # samples within tol of the largest error may tie with it in exact arithmetic:
+    # then the evaluator's arithmetic picks the worst sample (the first, row by row)
+    tol = 2.0 * delta
+    tie = False
     for r in range(rt, rbt + 1):
         if r == rm and rm > rt and rm < rbt:
             hr0, hc0, hdr, hdc = rm, cm, rbt - rm, cbt - cm
@@ -197,11 +207,15 @@ def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
             base = r * ncols
             for c in range(lo, hi + 1):
                 e = abs(z0 + f1 * g1 + f2 * g2 - zs[base + c])
-                if e > best:
-                    best = e
-                    worst = base + c
-                    if best > stop_hi:
-                        return best, worst
+                if e > best - tol:
+                    if e > best:
+                        tie = e <= best + tol
+                        best = e
+                        worst = base + c
+                        if best > stop_hi:
+                            return best, worst
+                    else:
+                        tie = True
                 f1 += a1f
                 f2 += a2f
         lq += lqd
@@ -214,10 +228,10 @@ def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
         if hrem >= hdr:
             hq += 1
             hrem -= hdr
-    if (best > delta or (g1 == 0.0 and g2 == 0.0)) and (best > bound + delta
-                                                        or best <= bound - delta):
+    if (not tie and (best > delta or (g1 == 0.0 and g2 == 0.0))
+            and (best > bound + delta or best <= bound - delta)):
         return best, worst
-    # close to the bound, or to no error on a sloping triangle (ties there are
-    # common on quantised data): the evaluator's arithmetic decides (on a level
-    # triangle the plane is exact already)
+    # close to the bound, a possible tie, or no error on a sloping triangle
+    # (both common on quantised data): the evaluator's arithmetic decides (on a
+    # level triangle the plane is exact already)
     return exact_scan(z, zs, ncols, ra, ca, rb, cb, rc, cc)

@@ -12,7 +12,7 @@ import numpy as np
 from .jit import helper, kernel
 
 from .evaluation import _interp, _setup, _span
-from .geometry import orient, scan, scan_delta
+from .geometry import exact_scan, orient, scan, scan_delta
 
 # a triangle's record TI[t]: its vertices (CCW in (col, -row)), the twins of its
 # half-edges 4t, 4t+1, 4t+2 (-1 on the domain boundary), the flat index of its
@@ -382,62 +382,76 @@ def find_halfedge(TI, VI, a, b):
 
 # ----------------------------------------------------------------------------
 # a binary max-heap of triangles keyed by their error, keys kept beside the ids
-# (the sifts then read one array, not the errors of scattered triangles)
+# (the sifts then read one array, not the errors of scattered triangles); equal
+# errors go lowest worst sample first, so ties do not follow the heap's history
+
+
+@helper(inline="always")
+def _above(hkey, htie, i, kx, tx):
+    """Whether the entry at i goes before key kx with tie tx."""
+    return hkey[i] > kx or (hkey[i] == kx and htie[i] < tx)
 
 
 @helper
-def heap_up(hkey, heap, hpos, i):
+def heap_up(hkey, htie, heap, hpos, i):
     x = heap[i]
     kx = hkey[i]
+    tx = htie[i]
     while i > 0:
         p = (i - 1) >> 1
-        if hkey[p] >= kx:
+        if _above(hkey, htie, p, kx, tx):
             break
         y = heap[p]
         heap[i] = y
         hkey[i] = hkey[p]
+        htie[i] = htie[p]
         hpos[y] = i
         i = p
     heap[i] = x
     hkey[i] = kx
+    htie[i] = tx
     hpos[x] = i
 
 
 @helper
-def heap_down(hkey, heap, hpos, n, i):
+def heap_down(hkey, htie, heap, hpos, n, i):
     x = heap[i]
     kx = hkey[i]
+    tx = htie[i]
     while True:
         l = 2 * i + 1
         if l >= n:
             break
         m = l
-        if l + 1 < n and hkey[l + 1] > hkey[l]:
+        if l + 1 < n and _above(hkey, htie, l + 1, hkey[l], htie[l]):
             m = l + 1
-        if hkey[m] <= kx:
+        if not _above(hkey, htie, m, kx, tx):
             break
         y = heap[m]
         heap[i] = y
         hkey[i] = hkey[m]
+        htie[i] = htie[m]
         hpos[y] = i
         i = m
     heap[i] = x
     hkey[i] = kx
+    htie[i] = tx
     hpos[x] = i
 
 
 @helper
-def heap_push(hkey, heap, hpos, cnt, t, key):
+def heap_push(hkey, htie, heap, hpos, cnt, t, key, tie):
     n = cnt[NHEAP]
     heap[n] = t
     hkey[n] = key
+    htie[n] = tie
     hpos[t] = n
     cnt[NHEAP] = n + 1
-    heap_up(hkey, heap, hpos, n)
+    heap_up(hkey, htie, heap, hpos, n)
 
 
 @helper
-def heap_remove(hkey, heap, hpos, cnt, t):
+def heap_remove(hkey, htie, heap, hpos, cnt, t):
     i = hpos[t]
     hpos[t] = -1
     n = cnt[NHEAP] - 1
@@ -447,11 +461,12 @@ def heap_remove(hkey, heap, hpos, cnt, t):
     y = heap[n]
     heap[i] = y
     hkey[i] = hkey[n]
+    htie[i] = htie[n]
     hpos[y] = i
-    if i > 0 and hkey[(i - 1) >> 1] < hkey[i]:
-        heap_up(hkey, heap, hpos, i)
+    if i > 0 and _above(hkey, htie, i, hkey[(i - 1) >> 1], htie[(i - 1) >> 1]):
+        heap_up(hkey, htie, heap, hpos, i)
     else:
-        heap_down(hkey, heap, hpos, n, i)
+        heap_down(hkey, htie, heap, hpos, n, i)
 
 
 # ----------------------------------------------------------------------------
@@ -537,82 +552,145 @@ def _less_rc(VI, a, b):
     return VI[a, VR] < VI[b, VR] or (VI[a, VR] == VI[b, VR] and VI[a, VC] < VI[b, VC])
 
 
-@kernel
-def _error_stats(z, ncols, TI, VI, cnt):
-    """(samples, max error, sum of squared errors) of the live mesh over the
-    valid samples it covers, each counted once, in the evaluator's arithmetic:
-    a sample on an edge counts for the triangle left of the edge run from its
-    (row, col)-smaller end (or its only triangle), a vertex for itself."""
-    n = np.int64(0)
-    best = 0.0
+@helper
+def _tri_sse(z, ncols, TI, VI, t):
+    """(samples, sum of squared errors) of the samples triangle t counts in the
+    report's figures: inside it, or on an edge it owns (the edge run from its
+    (row, col)-smaller end, or a boundary edge); vertices count elsewhere. The
+    errors are the plane's (within delta of the evaluator's)."""
+    n = 0
     ss = 0.0
-    for t in range(cnt[NT]):
-        if TI[t, TA] < 0:
-            continue
-        # vertex ids in the evaluator's (row, col) order, with which edges t owns
-        x0 = TI[t, 0]
-        x1 = TI[t, 1]
-        x2 = TI[t, 2]
-        own01 = _less_rc(VI, x0, x1) or TI[t, TADJ] < 0
-        own12 = _less_rc(VI, x1, x2) or TI[t, TADJ + 1] < 0
-        own20 = _less_rc(VI, x2, x0) or TI[t, TADJ + 2] < 0
-        # sort (vertex, ownership of the edge opposite it) by (row, col)
-        o0, o1, o2 = own12, own20, own01  # edge opposite x0 is x1-x2, etc.
+    best = 0.0
+    # vertex ids in the evaluator's (row, col) order, with which edges t owns
+    x0 = TI[t, 0]
+    x1 = TI[t, 1]
+    x2 = TI[t, 2]
+    own01 = _less_rc(VI, x0, x1) or TI[t, TADJ] < 0
+    own12 = _less_rc(VI, x1, x2) or TI[t, TADJ + 1] < 0
+    own20 = _less_rc(VI, x2, x0) or TI[t, TADJ + 2] < 0
+    # sort (vertex, ownership of the edge opposite it) by (row, col)
+    o0, o1, o2 = own12, own20, own01  # edge opposite x0 is x1-x2, etc.
+    if _less_rc(VI, x1, x0):
+        x0, x1, o0, o1 = x1, x0, o1, o0
+    if _less_rc(VI, x2, x1):
+        x1, x2, o1, o2 = x2, x1, o2, o1
         if _less_rc(VI, x1, x0):
             x0, x1, o0, o1 = x1, x0, o1, o0
-        if _less_rc(VI, x2, x1):
-            x1, x2, o1, o2 = x2, x1, o2, o1
-            if _less_rc(VI, x1, x0):
-                x0, x1, o0, o1 = x1, x0, o1, o0
-        r0 = np.int64(VI[x0, VR])
-        c0 = np.int64(VI[x0, VC])
-        r1 = np.int64(VI[x1, VR])
-        c1 = np.int64(VI[x1, VC])
-        r2 = np.int64(VI[x2, VR])
-        c2 = np.int64(VI[x2, VC])
-        z0 = z[r0 * ncols + c0]
-        z1 = z[r1 * ncols + c1]
-        z2 = z[r2 * ncols + c2]
-        area, sg = _setup(r0, c0, r1, c1, r2, c2)
-        if area == 0:
-            continue
-        rmin = min(r0, min(r1, r2))
-        rmax = max(r0, max(r1, r2))
-        cmin0 = min(c0, min(c1, c2))
-        cmax0 = max(c0, max(c1, c2))
+    r0 = np.int64(VI[x0, VR])
+    c0 = np.int64(VI[x0, VC])
+    r1 = np.int64(VI[x1, VR])
+    c1 = np.int64(VI[x1, VC])
+    r2 = np.int64(VI[x2, VR])
+    c2 = np.int64(VI[x2, VC])
+    z0 = z[r0 * ncols + c0]
+    z1 = z[r1 * ncols + c1]
+    z2 = z[r2 * ncols + c2]
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area == 0:
+        return 0, 0.0
+    rmin = min(r0, min(r1, r2))
+    rmax = max(r0, max(r1, r2))
+    cmin0 = min(c0, min(c1, c2))
+    cmax0 = max(c0, max(c1, c2))
+    g1 = (z1 - z0) / area
+    g2 = (z2 - z0) / area
+    if (rmax - rmin + 1) * (cmax0 - cmin0 + 1) <= 64:
+        a0 = sg * (r2 - r1)
+        a1 = sg * (r0 - r2)
+        a2 = sg * (r1 - r0)
+        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (rmin - r1))
+        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (rmin - r2))
+        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (rmin - r0))
         for r in range(rmin, rmax + 1):
-            a0 = sg * (r2 - r1)
-            b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
-            a1 = sg * (r0 - r2)
-            b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
-            a2 = sg * (r1 - r0)
-            b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
-            lo, hi = _span(a0, b0, cmin0, cmax0)
-            lo, hi = _span(a1, b1, lo, hi)
-            lo, hi = _span(a2, b2, lo, hi)
+            w0 = a0 * cmin0 + b0
+            w1 = a1 * cmin0 + b1
+            w2 = a2 * cmin0 + b2
             base = r * ncols
-            for c in range(lo, hi + 1):
-                v = z[base + c]
-                if v != v:
+            for c in range(cmin0, cmax0 + 1):
+                if w0 >= 0 and w1 >= 0 and w2 >= 0:
+                    nz = (w0 == 0) + (w1 == 0) + (w2 == 0)
+                    if nz == 0 or (nz == 1 and not ((w0 == 0 and not o0)
+                                                    or (w1 == 0 and not o1)
+                                                    or (w2 == 0 and not o2))):
+                        v = z[base + c]
+                        if v == v:
+                            e = abs(z0 + w1 * g1 + w2 * g2 - v)
+                            n += 1
+                            ss += e * e
+                            if e > best:
+                                best = e
+                w0 += a0
+                w1 += a1
+                w2 += a2
+            b0 -= sg * (c2 - c1)
+            b1 -= sg * (c0 - c2)
+            b2 -= sg * (c1 - c0)
+        return n, ss
+    for r in range(rmin, rmax + 1):
+        a0 = sg * (r2 - r1)
+        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
+        a1 = sg * (r0 - r2)
+        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
+        a2 = sg * (r1 - r0)
+        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+        lo, hi = _span(a0, b0, cmin0, cmax0)
+        lo, hi = _span(a1, b1, lo, hi)
+        lo, hi = _span(a2, b2, lo, hi)
+        base = r * ncols
+        for c in range(lo, hi + 1):
+            v = z[base + c]
+            if v != v:
+                continue
+            w0 = a0 * c + b0
+            w1 = a1 * c + b1
+            w2 = a2 * c + b2
+            nz = (w0 == 0) + (w1 == 0) + (w2 == 0)
+            if nz >= 2:
+                continue  # a vertex: counted below
+            if nz == 1:
+                if (w0 == 0 and not o0) or (w1 == 0 and not o1) or (w2 == 0 and not o2):
                     continue
-                w0 = a0 * c + b0
-                w1 = a1 * c + b1
-                w2 = a2 * c + b2
-                nz = (w0 == 0) + (w1 == 0) + (w2 == 0)
-                if nz >= 2:
-                    continue  # a vertex: counted below
-                if nz == 1:
-                    if (w0 == 0 and not o0) or (w1 == 0 and not o1) or (w2 == 0 and not o2):
-                        continue
-                e = abs(_interp(z0, z1, z2, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r, c) - v)
-                n += 1
-                ss += e * e
-                if e > best:
-                    best = e
+            e = abs(z0 + w1 * g1 + w2 * g2 - v)
+            n += 1
+            ss += e * e
+            if e > best:
+                best = e
+    return n, ss
+
+
+@kernel
+def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt):
+    """(samples, sum of squared errors) of the live mesh, each sample counted once,
+    from per-triangle sums kept in ``sse``/``scnt`` for the vertices in ``key``:
+    a triangle made since the last call is scanned, the others are read back."""
+    n = np.int64(0)
+    ss = 0.0
+    for t in range(cnt[NT]):
+        a = TI[t, 0]
+        if a < 0:
+            continue
+        if key[t, 0] != a or key[t, 1] != TI[t, 1] or key[t, 2] != TI[t, 2]:
+            m, q = _tri_sse(z, ncols, TI, VI, t)
+            key[t, 0] = a
+            key[t, 1] = TI[t, 1]
+            key[t, 2] = TI[t, 2]
+            scnt[t] = m
+            sse[t] = q
+        n += scnt[t]
+        ss += sse[t]
     for v in range(cnt[NV]):
         if VI[v, VHE] >= 0:
             n += 1
-    return n, best, ss
+    return n, ss
+
+
+@kernel
+def _exact_error(z, ncols, TI, VI, t):
+    a = TI[t, 0]
+    b = TI[t, 1]
+    c = TI[t, 2]
+    return exact_scan(z, z, ncols, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                      VI[c, VC])[0]
 
 
 @kernel
@@ -762,11 +840,42 @@ class HalfEdgeMesh:
         nt = int(self.cnt[NT])
         return np.flatnonzero(self.TI[:nt, TA] >= 0)
 
-    def error_stats(self) -> dict:
-        """The live mesh's max and RMS error over the valid samples it covers
-        (``z`` as given, regardless of ``zs``), vertices and triangles, without
-        exporting it: the figures of each level in the report."""
-        n, best, ss = _error_stats(self.z, self.ncols, self.TI, self.VI, self.cnt)
+    def error_stats(self, memo: dict | None = None) -> dict:
+        """The live mesh's max and RMS error over the valid samples it covers (``z``
+        as given, regardless of ``zs``), vertices and triangles, without exporting
+        it: the figures of each level in the report. ``memo`` (a dict kept between
+        calls) holds each triangle's sum of squares, so a call scans only the
+        triangles made since the last (the levels' reports cost that, not a pass
+        over the whole mesh each). The maximum is the evaluator's, exactly."""
+        if self.zs is not self.z:
+            # with a region the cached errors count part of the samples: scan it all
+            memo = {}
+        cap = len(self.TI)
+        if memo is None:
+            memo = {}
+        if memo.get("cap", 0) < cap:
+            key = np.full((cap, 3), -1, np.int32)
+            sse = np.zeros(cap)
+            scnt = np.zeros(cap, np.int32)
+            if memo:
+                old = memo["cap"]
+                key[:old] = memo["key"]
+                sse[:old] = memo["sse"]
+                scnt[:old] = memo["scnt"]
+            memo.update(cap=cap, key=key, sse=sse, scnt=scnt)
+        n, ss = _level_sse(self.z, self.ncols, self.TI, self.VI, self.cnt, memo["key"],
+                           memo["sse"], memo["scnt"])
+        best = 0.0
+        live = self.live()
+        if n and len(live):
+            if self.zs is self.z:
+                # each cached triangle error is within delta of the evaluator's, so
+                # only triangles near the largest can hold the largest
+                te = self.terr[live]
+                top = live[te >= te.max() - 2.0 * self.delta]
+            else:
+                top = live
+            best = max(_exact_error(self.z, self.ncols, self.TI, self.VI, int(t)) for t in top)
         return {"vertices": self.vertices, "triangles": self.triangles,
                 "max_error": float(best) if n else 0.0,
                 "rms_error": float(np.sqrt(ss / n)) if n else 0.0}

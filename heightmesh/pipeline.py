@@ -188,11 +188,18 @@ class _LevelLog:
         self.keep_meshes = keep_meshes
         self.entries: list[dict[str, Any]] = []
         self.meshes: list[tuple[int, str, GridMesh]] = []
+        self.memo: dict = {}  # per-triangle sums of squares, between levels
 
-    def __call__(self, level: int, stage: str, t_start: float) -> None:
+    def __call__(self, level: int, stage: str, t_start: float, final: bool = False) -> None:
         # one pass over the half-edge arrays, no export (a level report was a full
-        # export and evaluation; ``field`` is the heights ``hm`` was built on)
-        ev = self.hm.error_stats()
+        # export and evaluation; ``field`` is the heights ``hm`` was built on); the
+        # last stage's figures come from the final evaluation (see settle)
+        if final:
+            self.memo = {}  # the per-triangle sums are not needed any more
+            ev = {"vertices": self.hm.vertices, "triangles": self.hm.triangles,
+                  "max_error": None, "rms_error": None}
+        else:
+            ev = self.hm.error_stats(self.memo)
         self.entries.append({
             "level": int(level), "stage": stage, "vertices": ev["vertices"],
             "triangles": ev["triangles"], "max_error": ev["max_error"],
@@ -200,6 +207,13 @@ class _LevelLog:
             "seconds": round(float(time.perf_counter() - t_start), 6)})
         if self.keep_meshes:
             self.meshes.append((int(level), stage, self.hm.export()))
+
+    def settle(self, summary: dict) -> None:
+        """The last stage is the final mesh: its figures are the final evaluation's."""
+        for e in self.entries:
+            if e["max_error"] is None:
+                e["max_error"] = summary["max_error"]
+                e["rms_error"] = summary["rms_error"]
 
 
 def _counted_samples(field: HeightField, region: np.ndarray | None):
@@ -236,7 +250,7 @@ def _complete(hm, opts: MeshOptions, log: _LevelLog) -> None:
     t_start = time.perf_counter()
     complete(hm, float(opts.max_error))
     clean_up(hm, float(opts.max_error), opts.alpha, effort=opts.effort)
-    log(0, "complete", t_start)
+    log(0, "complete", t_start, final=opts.max_triangles is None)
 
 
 def _cap(hm, opts: MeshOptions, log: _LevelLog, in_region: str, warnings: list[str]) -> bool:
@@ -247,7 +261,7 @@ def _cap(hm, opts: MeshOptions, log: _LevelLog, in_region: str, warnings: list[s
     t_start = time.perf_counter()
     before = hm.triangles
     left = reduce_to(hm, opts.max_triangles)
-    log(0, "cap", t_start)
+    log(0, "cap", t_start, final=True)
     reached = hm.max_error()  # where the bound applies (inside the region, if any)
     what = (f"--max-triangles {opts.max_triangles}: reduced the mesh from {before:,} to "
             f"{left:,} triangles, max error {reached:.6g}{in_region}")
@@ -377,6 +391,7 @@ def mesh(
     t_mesh = time.perf_counter() - t_mesh
 
     emap, summary = _summary(final, analysis, region)
+    log.settle(summary)
     seconds = {"analyse": t_analyse, "mesh": t_mesh, "total": time.perf_counter() - t_start}
     return MeshResult(
         field=analysis.work, mesh=final, options=used, levels=log.entries,
