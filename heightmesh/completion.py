@@ -19,7 +19,8 @@ from .halfedge import (
 # what a completion run ends with
 DONE, GROW = 0, 1
 PENDING = -2  # hpos of a triangle made since the last flush
-STACK = 4096
+STACK = 4096  # edges waiting for the Delaunay test
+PEND = 4 * STACK  # triangles waiting for the flush (what one insertion can queue)
 
 
 @helper
@@ -92,13 +93,15 @@ def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, hkey, htie, hea
         _queue(TI, terr, cnt, hkey, htie, heap, hpos, bound)
     cap_t = TI.shape[0]
     cap_v = VI.shape[0]
-    pend = np.empty(4 * STACK, np.int32)
+    cap_h = heap.shape[0]
+    pend = np.empty(PEND, np.int32)
     stack = np.empty(STACK, np.int32)
     while cnt[NHEAP] > 0:
         t = heap[0]
         if hkey[0] <= bound:
             return DONE
-        if cap_t - cnt[NT] + cnt[NFREE] < 8 or cnt[NV] + 2 >= cap_v:
+        if (cap_t - cnt[NT] + cnt[NFREE] < 8 or cnt[NV] + 2 >= cap_v
+                or cnt[NHEAP] + PEND + 8 > cap_h):
             return GROW
         p = TI[t, TWORST]
         r = p // ncols
@@ -169,7 +172,7 @@ def _insert(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, flats, bound, leg
     hkey = np.zeros(1, np.float64)
     htie = np.zeros(1, np.int32)
     hpos = np.full(TI.shape[0], -1, np.int32)
-    pend = np.empty(4 * STACK, np.int32)
+    pend = np.empty(PEND, np.int32)
     stack = np.empty(STACK, np.int32)
     t = -1
     for i in range(flats.shape[0]):
@@ -239,9 +242,11 @@ def complete(hm, bound: float) -> None:
     bound = float(bound)
     if bound != hm.bound:
         hm.rescan(bound)
-    heap = np.zeros(len(hm.TI), np.int32)
-    hkey = np.zeros(len(hm.TI), np.float64)
-    htie = np.zeros(len(hm.TI), np.int32)
+    # the queue holds triangles above the bound only: it has its own room
+    nh = hm.triangles + PEND + 64
+    heap = np.zeros(nh, np.int32)
+    hkey = np.zeros(nh, np.float64)
+    htie = np.zeros(nh, np.int32)
     hpos = np.full(len(hm.TI), -1, np.int32)
     hm.cnt[NREFUSED] = 0
     fresh = True
@@ -250,16 +255,19 @@ def complete(hm, bound: float) -> None:
         fresh = False
         if rc != GROW:
             break
-        hm.ensure(64, len(hm.TI) // 2)
-        heap = _grown(heap, len(hm.TI), 0)
-        hkey = _grown(hkey, len(hm.TI), 0.0)
-        htie = _grown(htie, len(hm.TI), 0)
-        hpos = _grown(hpos, len(hm.TI), -1)
+        hm.ensure(64, 64)
+        if len(hpos) < len(hm.TI):
+            hpos = _grown(hpos, len(hm.TI), -1)
+        if int(hm.cnt[NHEAP]) + PEND + 8 > len(heap):
+            nh = len(heap) + len(heap) // 2 + PEND
+            heap = _grown(heap, nh, 0)
+            hkey = _grown(hkey, nh, 0.0)
+            htie = _grown(htie, nh, 0)
     _refused(hm, bound)
 
 
 def _grown(a, n, fill):
-    out = np.full(n, fill, a.dtype)
+    out = np.zeros(n, a.dtype) if fill == 0 else np.full(n, fill, a.dtype)
     out[: len(a)] = a
     return out
 

@@ -899,17 +899,17 @@ class HalfEdgeMesh:
         if need_v > cap_v:
             # (removed vertices' slots are not reused, so no cap here)
             new_v = max(need_v, cap_v + cap_v // 2)
-            self.VI = _extend(self.VI, new_v, -1)
-            self.fixed = _extend(self.fixed, new_v, 0)
+            self.VI = _extend(self.VI, new_v)
+            self.fixed = _extend(self.fixed, new_v)
         new_t = cap_t
         if need_t > cap_t:
             new_t = max(need_t, cap_t + cap_t // 2)
             # a reservation for the worst case may ask for more than can ever live
             new_t = max(cap_t, min(new_t, max(2 * n + 1024, int(self.cnt[NT]) + 64)))
         if new_t > cap_t:
-            self.TI = _extend(self.TI, new_t, -1)
-            self.terr = _extend(self.terr, new_t, 0.0)
-            self.free = _extend(self.free, new_t, 0)
+            self.TI = _extend(self.TI, new_t)
+            self.terr = _extend(self.terr, new_t)
+            self.free = _extend(self.free, new_t)
 
     def rescan(self, bound: float) -> None:
         """Make the cached errors exact against a new ``bound``."""
@@ -922,8 +922,11 @@ class HalfEdgeMesh:
         return int(self.cnt[EPOCH])
 
 
-def _extend(a: np.ndarray, n: int, fill) -> np.ndarray:
-    out = np.empty((n,) + a.shape[1:], a.dtype)
+def _extend(a: np.ndarray, n: int) -> np.ndarray:
+    """``a`` with room for ``n`` rows. The new rows are zero and untouched (a
+    large zeroed block takes no memory until written): every pass reads only
+    the first cnt[NT] triangles and cnt[NV] vertices, which make_tri and
+    add_vertex write in full, and a new vertex is not fixed."""
+    out = np.zeros((n,) + a.shape[1:], a.dtype)
     out[: len(a)] = a
-    out[len(a):] = fill
     return out

@@ -372,6 +372,7 @@ def mesh(
     log(used.levels - 1, "template", t_mesh)
     refine_levels(hm, analysis.wavelets, used, delta_d=used.delta_d, tau=used.tau,
                   region_flat=region_flat, record=log)
+    log.memo = {}  # kept only between levels: the completion remakes most triangles
     if own_analysis:  # the levels were its last use: free it for the completion
         from dataclasses import replace
 

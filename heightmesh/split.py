@@ -67,7 +67,7 @@ def split_point(z, ncols, TI, VI, e):
 
 @kernel
 def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, dominant, scale,
-                delta_d, region, err_gate, bound, fixed):
+                delta_d, region, err_gate, bound, fixed, chosen, apply):
     """One round of the paper's edge split at one level; returns the number of splits.
 
     A triangle is active when sqrt(e) at the level-m square containing its
@@ -79,11 +79,15 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
     With an error criterion (``err_gate`` >= 0) a triangle already within it
     is not active: the criterion is met there, whatever the detail energy.
     A triangle takes part in at most one split per round; an edge between two
-    ``fixed`` vertices is never split. The caller makes room for the worst case
-    (one vertex and two triangles per triangle).
+    ``fixed`` vertices is never split. Called twice: first (``apply`` False)
+    it writes each triangle's choice into ``chosen`` and returns how many
+    splits it chose, so the caller can make room (one vertex and two triangles
+    each); then it makes them and returns how many it made.
     """
+    nt = chosen.shape[0]
+    if apply:
+        return _apply(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, chosen)
     ny, nx = energy.shape
-    nt = cnt[NT]
     used = np.zeros(nt, np.uint8)
     act = np.zeros(nt, np.uint8)
     dom = np.zeros(nt, np.int8)
@@ -103,7 +107,9 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
             cc = int(np.floor(bc + 0.5))
             if region[rr * ncols + cc]:
                 act[t] = 1
-    chosen = np.full(nt, NO_SPLIT, np.int64)
+    nchosen = 0
+    for t in range(nt):
+        chosen[t] = NO_SPLIT
     for t in range(nt):
         if act[t] == 0 or used[t]:
             continue
@@ -135,14 +141,22 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
                 # to split the triangle at its worst sample instead (1 -> 3)
                 used[t] = 1
                 chosen[t] = WORST_SAMPLE
+                nchosen += 1
             continue
         used[t] = 1
         f = twin(TI, best_e)
         if f >= 0:
             used[f >> 2] = 1
         chosen[t] = best_e
+        nchosen += 1
+    return nchosen
+
+
+@helper
+def _apply(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, chosen):
+    """The splits :func:`_split_pass` chose; returns how many were made."""
     nsplit = 0
-    for t in range(nt):
+    for t in range(chosen.shape[0]):
         e = chosen[t]
         if e == NO_SPLIT:
             continue
@@ -178,8 +192,12 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
 def split_round(hm, energy, dominant, scale, delta_d, region_flat, err_gate=-1.0) -> int:
     """One split pass over ``hm`` (a :class:`~heightmesh.halfedge.HalfEdgeMesh`);
     returns the number of splits."""
-    nt = hm.triangles
-    # a pass adds at most one vertex and two triangles per triangle (a 1 -> 3 split)
-    hm.ensure(nt + 16, 2 * nt + 16)
-    return int(_split_pass(*hm.mesh_args(), energy, dominant, float(scale), float(delta_d),
-                           region_flat, float(err_gate), hm.bound, hm.fixed))
+    chosen = np.empty(int(hm.cnt[NT]), np.int32)
+    args = (energy, dominant, float(scale), float(delta_d), region_flat, float(err_gate),
+            hm.bound, hm.fixed, chosen)
+    n = int(_split_pass(*hm.mesh_args(), *args, False))
+    if n == 0:
+        return 0
+    # each split adds one vertex and at most two triangles
+    hm.ensure(n + 16, 2 * n + 16)
+    return int(_split_pass(*hm.mesh_args(), *args, True))
