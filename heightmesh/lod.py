@@ -26,9 +26,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from .jit import kernel
 
-from .evaluation import _interp, _setup, _sort3, _span
+from .evaluation import rasterise_window
 from .gridmesh import GridMesh
 from .heightfield import HeightField
 
@@ -39,6 +38,7 @@ __all__ = [
     "level_bound",
     "ArrayReader",
     "read_decimated",
+    "read_lattice",
     "decimated_field",
     "mesh_tile",
     "measure_errors",
@@ -150,22 +150,38 @@ def _blocks(start: int, count: int, size: int):
         yield b, min(size, start + count - b)
 
 
+def _chunks(idx: np.ndarray, block: int):
+    """Runs of consecutive entries of the sorted ``idx`` spanning at most ``block``."""
+    i, n = 0, len(idx)
+    while i < n:
+        j = int(np.searchsorted(idx, idx[i] + block, side="left"))
+        j = max(j, i + 1)
+        yield i, j
+        i = j
+
+
+def read_lattice(read: Reader, rows, cols, block: int = DEFAULT_BLOCK) -> np.ndarray:
+    """The samples at every (row, col) of the sorted ``rows`` × ``cols``, read in
+    windows of at most ``block`` × ``block`` full-resolution samples."""
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    out = np.empty((len(rows), len(cols)), dtype=np.float64)
+    for i0, i1 in _chunks(rows, block):
+        a, na = int(rows[i0]), int(rows[i1 - 1] - rows[i0] + 1)
+        for j0, j1 in _chunks(cols, block):
+            b, nb = int(cols[j0]), int(cols[j1 - 1] - cols[j0] + 1)
+            z = np.asarray(read(a, b, na, nb), dtype=np.float64)
+            if z.shape != (na, nb):
+                raise ValueError(f"reader returned {z.shape} for a {na} x {nb} window")
+            out[i0:i1, j0:j1] = z[np.ix_(rows[i0:i1] - a, cols[j0:j1] - b)]
+    return out
+
+
 def read_decimated(read: Reader, window, step, block: int = DEFAULT_BLOCK) -> np.ndarray:
     """The region's samples every ``step`` rows and columns, read block by block."""
     r0, c0, rows, cols = (int(v) for v in window)
     sr, sc = (int(v) for v in step)
-    out = np.empty(((rows - 1) // sr + 1, (cols - 1) // sc + 1), dtype=np.float64)
-    br = max(sr, (block // sr) * sr)
-    bc = max(sc, (block // sc) * sc)
-    for a, na in _blocks(r0, rows, br):
-        for b, nb in _blocks(c0, cols, bc):
-            z = np.asarray(read(a, b, na, nb), dtype=np.float64)
-            if z.shape != (na, nb):
-                raise ValueError(f"reader returned {z.shape} for a {na} x {nb} window")
-            i0, j0 = (a - r0) // sr, (b - c0) // sc
-            sub = z[::sr, ::sc]
-            out[i0:i0 + sub.shape[0], j0:j0 + sub.shape[1]] = sub
-    return out
+    return read_lattice(read, np.arange(r0, r0 + rows, sr), np.arange(c0, c0 + cols, sc), block)
 
 
 def decimated_field(z, window, step, *, transform=None, crs=None, cell_size=1.0) -> HeightField:
@@ -212,56 +228,6 @@ def mesh_tile(read: Reader, spec: TileSpec, bound: float, *, transform=None, crs
 
 # --------------------------------------------------------------------------- errors
 
-@kernel
-def _rasterise_window(vr, vc, vz, faces, wr0, wc0, interp, covered):
-    """Interpolate every face over the samples of one window (origin wr0, wc0), with
-    the evaluator's canonical rule (vertex, edge and interior values as in
-    heightmesh.evaluation), vertex heights given rather than read from the grid."""
-    h, w = interp.shape
-    wr1 = wr0 + h - 1
-    wc1 = wc0 + w - 1
-    for t in range(faces.shape[0]):
-        i0 = faces[t, 0]
-        i1 = faces[t, 1]
-        i2 = faces[t, 2]
-        r0 = vr[i0]
-        c0 = vc[i0]
-        r1 = vr[i1]
-        c1 = vc[i1]
-        r2 = vr[i2]
-        c2 = vc[i2]
-        if max(r0, r1, r2) < wr0 or min(r0, r1, r2) > wr1:
-            continue
-        if max(c0, c1, c2) < wc0 or min(c0, c1, c2) > wc1:
-            continue
-        r0, c0, z0, r1, c1, z1, r2, c2, z2 = _sort3(r0, c0, vz[i0], r1, c1, vz[i1],
-                                                    r2, c2, vz[i2])
-        area, s = _setup(r0, c0, r1, c1, r2, c2)
-        if area == 0:
-            continue
-        rmin = max(min(r0, r1, r2), wr0)
-        rmax = min(max(r0, r1, r2), wr1)
-        cmin0 = max(min(c0, c1, c2), wc0)
-        cmax0 = min(max(c0, c1, c2), wc1)
-        for r in range(rmin, rmax + 1):
-            a0 = s * (r2 - r1)
-            b0 = s * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
-            a1 = s * (r0 - r2)
-            b1 = s * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
-            a2 = s * (r1 - r0)
-            b2 = s * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
-            lo, hi = _span(a0, b0, cmin0, cmax0)
-            lo, hi = _span(a1, b1, lo, hi)
-            lo, hi = _span(a2, b2, lo, hi)
-            for c in range(lo, hi + 1):
-                w0 = a0 * c + b0
-                w1 = a1 * c + b1
-                w2 = a2 * c + b2
-                interp[r - wr0, c - wc0] = _interp(z0, z1, z2, r0, c0, r1, c1, r2, c2,
-                                                   w0, w1, w2, area, r, c)
-                covered[r - wr0, c - wc0] = True
-
-
 @dataclass
 class TileErrors:
     """Vertical error of a tile's surface over the valid full-resolution samples it
@@ -295,7 +261,7 @@ def measure_errors(mesh: GridMesh, heights, read: Reader, window,
             interp = np.full((na, nb), np.nan)
             covered = np.zeros((na, nb), dtype=np.bool_)
             if len(faces):
-                _rasterise_window(vr, vc, vz, faces, a, b, interp, covered)
+                rasterise_window(vr, vc, vz, faces, a, b, interp, covered)
             valid = np.isfinite(z)
             uncovered += int(np.count_nonzero(valid & ~covered))
             use = valid & covered
