@@ -3,145 +3,455 @@
 Vertices whose hole can be re-filled within the bound are removed, cheapest
 first; swaps that lower the error and swaps by ξ that keep the bound follow.
 No step may break the bound. :func:`reduce_to` is the same removal without a
-bound, for ``--max-triangles`` (``docs/method.md``, "Clean-up").
+bound, for ``--max-triangles`` (docs/method.md, "Clean-up").
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
+from .jit import helper, kernel
 
-from .halfedge import MAXPOLY, NLIVE, NT, NV, hpush, hremove, removable_star, star
-from .removal import remove_vertex, triangulate_hole
-from .swap import flip_to_lower_error, swap
+from .geometry import orient
+from .halfedge import (
+    MAXPOLY, NFREE, NLIVE, NT, NV, NVLIVE, TA, TSTAMP, VC, VHE, VR, org, prv, removable_star, star,
+    twin,
+)
+from .removal import MIN_ERROR, REGULAR, new_cache, new_scratch, remove_vertex, triangulate_hole
+from .swap import lower_error_swaps, swap
 
 INF = np.inf
+TILED = True
 
 
-@njit(cache=True)
-def _removal_cost(s, v, ring, tris, cost, choice, limit):
-    k, closed = star(s, v, ring, tris)
+@helper(inline="always")
+def _vless(key, a, b):
+    return key[a] < key[b] or (key[a] == key[b] and a < b)
+
+
+@helper
+def _vpush(key, heap, pos, hc, v):
+    i = hc[0]
+    hc[0] = i + 1
+    while i > 0:
+        p = (i - 1) >> 1
+        y = heap[p]
+        if not _vless(key, v, y):
+            break
+        heap[i] = y
+        pos[y] = i
+        i = p
+    heap[i] = v
+    pos[v] = i
+
+
+@helper
+def _vpop(key, heap, pos, hc):
+    top = heap[0]
+    pos[top] = -1
+    n = hc[0] - 1
+    hc[0] = n
+    if n == 0:
+        return top
+    x = heap[n]
+    i = 0
+    while True:
+        l = 2 * i + 1
+        if l >= n:
+            break
+        m = l
+        if l + 1 < n and _vless(key, heap[l + 1], heap[l]):
+            m = l + 1
+        y = heap[m]
+        if not _vless(key, y, x):
+            break
+        heap[i] = y
+        pos[y] = i
+        i = m
+    heap[i] = x
+    pos[x] = i
+    return top
+
+
+@helper
+def _probe_passes(z, ncols, VI, ring, k, v, zv, limit):
+    """Whether some triangle of ring vertices covers v's sample within ``limit``:
+    every fill of the hole has a triangle over v, so without one v cannot go."""
+    pr = VI[v, VR]
+    pc = VI[v, VC]
+    for i in range(k):
+        a = ring[i]
+        ra = VI[a, VR]
+        ca = VI[a, VC]
+        za = z[ra * ncols + ca]
+        for l in range(i + 1, k):
+            b = ring[l]
+            rb = VI[b, VR]
+            cb = VI[b, VC]
+            wc = orient(ra, ca, rb, cb, pr, pc)
+            if wc < 0:
+                continue
+            zb = z[rb * ncols + cb]
+            for j in range(l + 1, k):
+                c = ring[j]
+                rc = VI[c, VR]
+                cc = VI[c, VC]
+                wa = orient(rb, cb, rc, cc, pr, pc)
+                if wa < 0:
+                    continue
+                wb = orient(rc, cc, ra, ca, pr, pc)
+                if wb < 0:
+                    continue
+                area = wa + wb + wc
+                if area <= 0:
+                    continue
+                zi = (wa * za + wb * zb + wc * z[rc * ncols + cc]) / area
+                if abs(zi - zv) <= limit:
+                    return True
+    return False
+
+
+@helper
+def _probe_error(z, zs, ncols, TI, VI, v, ring, tris, limit):
+    """The smallest error at v's own sample over the triangles of ring vertices
+    that cover it (every fill of v's hole has one over it): a lower bound of
+    v's removal cost from its star alone, inf when v cannot go or the bound
+    is above ``limit``."""
+    k, closed = star(TI, VI, v, ring, tris)
+    if k < 3 or not removable_star(VI, v, ring, k, closed):
+        return INF
+    pr = VI[v, VR]
+    pc = VI[v, VC]
+    zv = zs[pr * ncols + pc]
+    if zv != zv:
+        return 0.0
+    best = INF
+    for i in range(k):
+        a = ring[i]
+        ra = VI[a, VR]
+        ca = VI[a, VC]
+        za = z[ra * ncols + ca]
+        for l in range(i + 1, k):
+            b = ring[l]
+            rb = VI[b, VR]
+            cb = VI[b, VC]
+            wc = orient(ra, ca, rb, cb, pr, pc)
+            if wc < 0:
+                continue
+            zb = z[rb * ncols + cb]
+            for j in range(l + 1, k):
+                c = ring[j]
+                rc = VI[c, VR]
+                cc = VI[c, VC]
+                wa = orient(rb, cb, rc, cc, pr, pc)
+                if wa < 0:
+                    continue
+                wb = orient(rc, cc, ra, ca, pr, pc)
+                if wb < 0:
+                    continue
+                area = wa + wb + wc
+                if area > 0:
+                    best = min(best, abs((wa * za + wb * zb + wc * z[rc * ncols + cc]) / area - zv))
+    return best if best <= limit else INF
+
+
+@helper
+def _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, limit, hbound, cache):
+    """The smallest maximum error v's hole can be filled with (inf if above ``limit``)."""
+    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs = scratch
+    k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
         return INF
-    vr = s.vr
-    vc = s.vc
     # cheap test first: whatever triangle covers v after the removal, its
     # height there lies between the ring's lowest and highest vertex
-    zv = s.zs[vr[v] * s.ncols + vc[v]]
+    zv = zs[VI[v, VR] * ncols + VI[v, VC]]
     if zv == zv:
         zlo = INF
         zhi = -INF
         for q in range(k):
-            zq = s.z[vr[ring[q]] * s.ncols + vc[ring[q]]]
+            zq = z[VI[ring[q], VR] * ncols + VI[ring[q], VC]]
             zlo = min(zlo, zq)
             zhi = max(zhi, zq)
         if zv - zhi > limit or zlo - zv > limit:
             return INF
-    if not removable_star(s, v, ring, k, closed):
+    if not removable_star(VI, v, ring, k, closed):
         return INF
-    return triangulate_hole(s, ring, k, 0, 1.0, 1.0, cost, choice, limit)
+    if zv == zv and not _probe_passes(z, ncols, VI, ring, k, v, zv, limit + delta):
+        return INF
+    pr = VI[v, VR]
+    pc = VI[v, VC]
+    return triangulate_hole(z, zs, ncols, delta, VI, ring, k, MIN_ERROR, 1.0, 1.0, cost, choice,
+                            terr_t, worst_t, limit, hbound, cache, pr, pc, zv)
 
 
-@njit(cache=True)
-def decimate(s, bound, fixed, use_heap, since, sx=1.0, sy=1.0, max_live=0, hole_mode=2):
-    """Greedy bound-keeping vertex removal: the vertex whose hole can be filled
-    with the smallest maximum error goes first; its neighbours are re-costed.
+DEFERRED = 1  # a vertex's status: popped in a tile whose bounds its removal would cross
 
-    The hole itself gets the most regular triangulation among those within the
-    bound (largest smallest angle), not the one of smallest error: measured at
-    alpha 0.7 on Crater Lake, Fuji and fBm at ten bounds, fewer slivers in every
-    case and fewer triangles in nine (docs/method.md).
 
-    Only vertices of triangles made at epoch ``since`` or later are candidates
-    at the start (0: all): elsewhere nothing changed since the last pass.
+@helper
+def _inside(VI, u, box):
+    r = VI[u, VR]
+    c = VI[u, VC]
+    return box[0] <= r and r < box[1] and box[2] <= c and c < box[3]
 
-    ``max_live`` > 0 stops once at most that many triangles are left
-    (``--max-triangles``: then ``bound`` is inf and ``hole_mode`` 0, so each
-    removal is the one that raises the error least).
-    """
-    nv = s.cnt[NV]
-    ring = np.empty(MAXPOLY, np.int64)
-    tris = np.empty(MAXPOLY, np.int64)
-    cost = np.empty((MAXPOLY, MAXPOLY), np.float64)
-    choice = np.empty((MAXPOLY, MAXPOLY), np.int64)
-    out = np.empty((MAXPOLY, 3), np.int64)
-    dmap = np.empty((MAXPOLY, MAXPOLY), np.int64)
-    key = np.full(nv, -INF)  # max-heap on -cost
-    tie = np.arange(nv).astype(np.int64)
-    heap = np.zeros(nv, np.int32)
-    pos = np.full(nv, -1, np.int32)
-    hc = np.zeros(1, np.int64)
-    touched = np.zeros(nv, np.uint8)
-    for t in range(s.cnt[NT]):
-        if s.talive[t] and s.tstamp[t] >= since:
-            touched[s.tri[3 * t]] = 1
-            touched[s.tri[3 * t + 1]] = 1
-            touched[s.tri[3 * t + 2]] = 1
-    for v in range(nv):
-        if s.vhe[v] < 0 or fixed[v] or touched[v] == 0:
-            continue
-        c = _removal_cost(s, v, ring, tris, cost, choice, bound)
+
+@helper
+def _local(TI, VI, v, ring, tris, k, closed, box):
+    """Whether removing v reads and writes only inside ``box``: its ring and the
+    far vertex of every triangle across its ring lie in it."""
+    for q in range(k):
+        if not _inside(VI, ring[q], box):
+            return False
+    nt = k if closed else k - 1
+    for q in range(nt):
+        t = tris[q]
+        for kk in range(3):
+            if TI[t, kk] != v and TI[t, (kk + 1) % 3] != v:
+                f = twin(TI, 4 * t + kk)
+                if f >= 0 and not _inside(VI, org(TI, prv(f)), box):
+                    return False
+    return True
+
+
+@helper
+def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy, max_live,
+            hole_mode, hbound, cands, key, pos, heap, hc, dirty, status, box, scratch, cache,
+            quick):
+    """Greedy bound-keeping vertex removal over the candidates ``cands``: the
+    vertex whose hole can be filled with the smallest maximum error goes first;
+    its neighbours are costed again when their turn comes. With a ``box``
+    (rows box[0]:box[1], cols box[2]:box[3]; an empty box for none), a vertex
+    whose removal would reach outside it is left for later (status DEFERRED).
+    ``max_live`` > 0 stops once at most that many triangles are left. ``quick``
+    orders the candidates by a lower bound of their cost instead (no hole is
+    filled to cost it), tries each once and costs no neighbour again."""
+    ring = scratch[0]
+    tris = scratch[1]
+    nbr = scratch[8][3]
+    boxed = box[0] < box[1]  # (a shifted tile grid has boxes from negative rows)
+    hc[0] = 0
+    for i in range(cands.shape[0]):
+        v = cands[i]
+        if quick:
+            c = _probe_error(z, zs, ncols, TI, VI, v, ring, tris, bound + delta)
+            c = min(c, bound)
+        else:
+            c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
         if c <= bound and c < INF:
-            key[v] = -c
-            hpush(key, tie, heap, pos, hc, 0, v)
+            key[v] = c
+            _vpush(key, heap, pos, hc, v)
     removed = 0
-    nbr = np.empty(MAXPOLY, np.int64)
-    dirty = np.zeros(nv, np.uint8)
     while hc[0] > 0:
-        if max_live > 0 and s.cnt[NLIVE] <= max_live:
+        if max_live > 0 and cnt[NLIVE] <= max_live:
             break
-        v = heap[0]
-        hremove(key, tie, heap, pos, hc, 0, v)
+        v = _vpop(key, heap, pos, hc)
         if dirty[v]:
             # its star changed since it was costed: cost it again, queue it again
             dirty[v] = 0
-            c = _removal_cost(s, v, ring, tris, cost, choice, bound)
+            c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
             if c <= bound and c < INF:
-                key[v] = -c
-                hpush(key, tie, heap, pos, hc, 0, v)
+                key[v] = c
+                _vpush(key, heap, pos, hc, v)
             continue
-        k, closed = star(s, v, ring, tris)
+        k, closed = star(TI, VI, v, ring, tris)
         if k < 3:
+            continue
+        if boxed and not _local(TI, VI, v, ring, tris, k, closed, box):
+            status[v] = DEFERRED
             continue
         for q in range(k):
             nbr[q] = ring[q]
-        if remove_vertex(s, v, bound, hole_mode, sx, sy, use_heap, ring, tris, cost, choice, out, dmap):
+        if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, hole_mode,
+                         sx, sy, hbound, scratch, cache):
             removed += 1
+            status[v] = 0
+            if quick:
+                continue
             for q in range(k):
                 w = nbr[q]
-                if fixed[w] or s.vhe[w] < 0:
+                if fixed[w] or VI[w, VHE] < 0:
                     continue
                 if pos[w] >= 0:
                     dirty[w] = 1
                 else:
                     # not queued (it was too costly): its new star may allow it
-                    c = _removal_cost(s, w, ring, tris, cost, choice, bound)
+                    c = _removal_cost(z, zs, ncols, delta, TI, VI, w, scratch, bound, hbound,
+                                      cache)
                     if c <= bound and c < INF:
-                        key[w] = -c
-                        hpush(key, tie, heap, pos, hc, 0, w)
+                        key[w] = c
+                        _vpush(key, heap, pos, hc, w)
     return removed
 
 
-def clean_up(hm, bound: float, alpha: float, rounds: int = 2) -> None:
-    """Take out of ``hm`` what the bound does not need; never breaks the bound."""
-    s = hm.state
+@njit
+def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
+          hole_mode, hbound, cands, tstart, vstart, ti, boxes, status, key, pos, dirty, heap,
+          gfree, counts, quick):
+    """One tile of :func:`_tile_phase`, with its own work arrays and counters."""
+    a = tstart[ti]
+    b = tstart[ti + 1]
+    if b <= a:
+        return
+    h0 = vstart[ti]
+    h1 = vstart[ti + 1]
+    scratch = new_scratch()
+    cache = new_cache(0)
+    f0 = 2 * h0 + 2 * MAXPOLY * ti
+    lfree = gfree[f0:f0 + 2 * (h1 - h0) + 2 * MAXPOLY]
+    lcnt = cnt.copy()  # the tile's own counters (its free list starts empty)
+    lcnt[NFREE] = 0
+    hc = np.zeros(1, np.int64)
+    counts[3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed, sx, sy,
+                        max_live, hole_mode, hbound, cands[a:b], key, pos, heap[h0:h1], hc, dirty,
+                        status, boxes[ti], scratch, cache, quick)
+    counts[0] = lcnt[NLIVE] - cnt[NLIVE]
+    counts[1] = lcnt[NVLIVE] - cnt[NVLIVE]
+    counts[2] = lcnt[NFREE]
+
+
+@kernel(parallel=True)
+def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
+                max_live, hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, quick):
+    """:func:`_greedy` in each tile of ``tiles`` (their vertices never meet, so the
+    order they run in cannot change the result); a removal reaching out of its
+    tile is deferred. The candidates of tile i are cands[tstart[i]:tstart[i+1]];
+    vstart[i+1] - vstart[i] vertices live in it (what its queue and its freed
+    slots are sized by). Triangle slots are recycled within a tile; the freed
+    ones and the counters are merged in tile order afterwards. ``max_live`` (one
+    tile only: --max-triangles) stops once at most that many triangles are left."""
+    nv = cnt[NV]
+    key = np.full(nv, INF)
+    pos = np.full(nv, -1, np.int32)
+    dirty = np.zeros(nv, np.uint8)
+    nall = vstart[vstart.shape[0] - 1]
+    heap = np.zeros(nall + 1, np.int32)
+    nt = tiles.shape[0]
+    counts = np.zeros((nt, 4), np.int64)
+    gfree = np.empty(2 * nall + 2 * MAXPOLY * (vstart.shape[0] + 1), np.int32)
+    for it in prange(nt):
+        # the body is a function: numba hoists array allocations written in a
+        # prange loop out of it, which would share them between threads
+        _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
+              hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, key, pos, dirty,
+              heap, gfree, counts[it], quick)
+    removed = 0
+    for it in range(nt):
+        ti = tiles[it]
+        cnt[NLIVE] += counts[it, 0]
+        cnt[NVLIVE] += counts[it, 1]
+        removed += counts[it, 3]
+        f0 = 2 * vstart[ti] + 2 * MAXPOLY * ti
+        for i in range(counts[it, 2]):
+            free[cnt[NFREE]] = gfree[f0 + i]
+            cnt[NFREE] += 1
+    return removed
+
+
+TILE = 192  # samples a side of the tiles the clean-up runs in (fixed: results do not
+# depend on how many threads run them)
+
+
+def _touched(hm, since: int) -> np.ndarray:
+    """Live, non-fixed vertices of triangles made at epoch ``since`` or later."""
+    T = hm.TI[: int(hm.cnt[NT])]
+    v = np.unique(T[(T[:, TA] >= 0) & (T[:, TSTAMP] >= since), :3])
+    return v[(hm.VI[v, VHE] >= 0) & (hm.fixed[v] == 0)].astype(np.int64)
+
+
+def _phase(hm, bound, cands, tstart, vstart, tiles, boxes, status, max_live=0,
+           hole_mode=REGULAR, quick=False) -> int:
+    return int(_tile_phase(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live),
+                           int(hole_mode), hm.bound, cands, tstart, vstart, tiles, boxes, status,
+                           bool(quick)))
+
+
+def _everywhere(hm, bound, cands, max_live=0, hole_mode=REGULAR, quick=False) -> int:
+    """The greedy removal over the whole mesh at once (one tile without bounds)."""
+    nv = int(hm.cnt[NV])
+    live = int(np.count_nonzero(hm.VI[:nv, VHE] >= 0))
+    return _phase(hm, bound, cands, np.array([0, len(cands)]), np.array([0, live]),
+                  np.zeros(1, np.int64), np.array([[0, -1, 0, -1]], np.int64),
+                  np.zeros(nv, np.uint8), max_live, hole_mode, quick)
+
+
+def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int = REGULAR,
+             tiled: bool = False, quick: bool = False) -> int:
+    """Bound-keeping vertex removal over the vertices touched since epoch ``since``:
+    in tiles (in parallel; see :func:`_tile_phase`), or over the whole mesh at once."""
+    cands = _touched(hm, int(since))
+    if not tiled or max_live:
+        return _everywhere(hm, bound, cands, max_live, hole_mode, quick)
+    nv = int(hm.cnt[NV])
+    status = np.zeros(nv, np.uint8)
+    removed = 0
+    live = np.flatnonzero(hm.VI[:nv, VHE] >= 0)
+    for shift in (0, TILE // 2):
+        ntr = (hm.nrows + shift) // TILE + 1
+        ntc = (hm.ncols + shift) // TILE + 1
+
+        def tile_of(v):
+            return (((hm.VI[v, VR].astype(np.int64) + shift) // TILE) * ntc
+                    + (hm.VI[v, VC].astype(np.int64) + shift) // TILE)
+
+        tid = tile_of(cands)
+        order = np.argsort(tid, kind="stable")
+        cs = cands[order]
+        tstart = np.searchsorted(tid[order], np.arange(ntr * ntc + 1))
+        vstart = np.concatenate([[0], np.cumsum(np.bincount(tile_of(live),
+                                                            minlength=ntr * ntc))])
+        ti, tj = np.divmod(np.arange(ntr * ntc), ntc)
+        boxes = np.stack([ti * TILE - shift, (ti + 1) * TILE - shift,
+                          tj * TILE - shift, (tj + 1) * TILE - shift], axis=1).astype(np.int64)
+        work = np.diff(tstart)
+        nth = max(1, numba.get_num_threads())
+        for color in range(4):
+            tiles = np.flatnonzero(((ti % 2) * 2 + (tj % 2) == color) & (work > 0))
+            # each thread runs a contiguous share of the loop: deal the tiles out by
+            # size so the shares match (only the timing depends on this)
+            tiles = tiles[np.argsort(-work[tiles], kind="stable")]
+            tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
+            removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
+                              hole_mode=hole_mode, quick=quick)
+        cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
+        status[:] = 0
+        if not len(cands):
+            break
+    if len(cands):
+        removed += _everywhere(hm, bound, cands, 0, hole_mode, quick)
+    return removed
+
+
+def clean_up(hm, bound: float, alpha: float, rounds: int = 2, effort: int = 2) -> None:
+    """Take out of ``hm`` what the bound does not need; never breaks the bound.
+
+    ``effort`` 2: removal passes alternating with error-lowering swaps until
+    they stop paying, a pass of bound-keeping swaps by ξ, a last removal pass;
+    1: one removal pass; 0: each vertex tried once, in the order of a lower
+    bound of its cost, and no neighbour costed again (docs/method.md, "Effort").
+    """
+    if effort <= 0:
+        decimate(hm, bound, 0, tiled=TILED, quick=True)
+        return
+    if effort == 1:
+        decimate(hm, bound, 0, tiled=TILED)
+        return
     since = 0
     for first in [True] + [False] * rounds:
         changed = hm.new_epoch()  # what this decimation makes
-        decimate(s, float(bound), hm.fixed, hm.use_heap, since, hm.sx, hm.sy)
+        decimate(hm, bound, since, tiled=TILED)
         since = hm.new_epoch()  # what the flips make is looked at next
         # flips only where the last pass changed the mesh (elsewhere they
         # were tried already, or this is the first pass: try everywhere)
-        if flip_to_lower_error(s, 2, hm.use_heap, 0 if first else changed) == 0:
+        if lower_error_swaps(hm, 2, 0 if first else changed) == 0:
             break
-    decimate(s, float(bound), hm.fixed, hm.use_heap, since, hm.sx, hm.sy)
+    decimate(hm, bound, since, tiled=TILED)
     since = hm.new_epoch()
     swap(hm, alpha, bound=float(bound), rounds=1, everywhere=True)
-    decimate(s, float(bound), hm.fixed, hm.use_heap, since, hm.sx, hm.sy)
+    decimate(hm, bound, since, tiled=TILED)
 
 
 def reduce_to(hm, max_triangles: int) -> int:
     """Remove vertices, the one whose removal raises the error least first, until
     at most ``max_triangles`` are left (or nothing more can go without changing
     the domain); returns the triangles left."""
-    decimate(hm.state, np.inf, hm.fixed, hm.use_heap, 0, hm.sx, hm.sy, int(max_triangles), 0)
+    decimate(hm, np.inf, 0, int(max_triangles), MIN_ERROR)
     return hm.triangles

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field as dc_field
 from typing import Any
 
 import numpy as np
-from numba import njit
+from .jit import kernel
 
 from .evaluation import _edge_interp
 
@@ -228,7 +228,7 @@ def global_stats(parts) -> dict:
 
 # --------------------------------------------------------------------------- borders
 
-@njit(cache=True)
+@kernel
 def _simplify(z, lo, hi, bound, out, n):
     """Greedy 1-D simplification of samples lo..hi (all valid): from each chosen vertex the
     longest edge whose samples all stay within ``bound``, measured with the evaluator's
@@ -335,73 +335,34 @@ def seed_borders(hm, chosen: dict[str, np.ndarray], shape) -> None:
     on a shared side that was not chosen is removed: the cells on both sides of it along
     the line are the tile's (else it would have been chosen), so the boundary runs
     straight through it and it always goes, its hole re-filled as the removal pass does.
-    Then every boundary edge on a shared side is split at the chosen samples inside it,
-    each split legalised (Delaunay flips of the inner edges, so no vertex gathers a fan).
+    Then the chosen samples are inserted, each splitting the boundary edge it lies on and
+    legalised (Delaunay flips of the inner edges, so no vertex gathers a fan).
     """
-    from .halfedge import MAXPOLY, NT, add_vertex, find_halfedge, nxt, split_edge
-    from .removal import remove_vertex
-
     nr, nc = shape
-    want = np.zeros(nr * nc, np.uint8)
+    want = np.zeros(nr * nc, bool)
     for pts in chosen.values():
-        want[pts[:, 0] * nc + pts[:, 1]] = 1
-    sides = list(chosen)
-
-    def on_line(r, c):
-        return any(_on_side(sd, r, c, nr, nc) for sd in sides)
-
-    s = hm.state
+        want[pts[:, 0] * nc + pts[:, 1]] = True
+    line = np.zeros((nr, nc), bool)
+    for side in chosen:
+        line[{"T": (0, slice(None)), "B": (nr - 1, slice(None)), "L": (slice(None), 0),
+              "R": (slice(None), nc - 1)}[side]] = True
+    line = line.ravel()
     # 1. the vertices on shared sides that were not chosen go
-    ring = np.empty(MAXPOLY, np.int64)
-    tris = np.empty(MAXPOLY, np.int64)
-    cost = np.empty((MAXPOLY, MAXPOLY), np.float64)
-    choice = np.empty((MAXPOLY, MAXPOLY), np.int64)
-    out = np.empty((MAXPOLY, 3), np.int64)
-    dmap = np.empty((MAXPOLY, MAXPOLY), np.int64)
-    for v in range(int(s.cnt[0])):
-        if s.vhe[v] < 0:
-            continue
-        r, c = int(s.vr[v]), int(s.vc[v])
-        if not on_line(r, c) or want[r * nc + c]:
-            continue
-        if not remove_vertex(s, v, -1.0, 1, hm.sx, hm.sy, False, ring, tris, cost, choice,
-                             out, dmap):
-            raise RuntimeError(f"tile border: the template vertex at (row {r}, col {c}) "
-                               "could not be removed")
-    # 2. boundary edges on shared sides split at the chosen samples inside them
-    todo = []
-    for t in range(int(s.cnt[NT])):
-        if not s.talive[t]:
-            continue
-        for k in range(3):
-            e = 3 * t + k
-            if s.adj[e] >= 0:
-                continue
-            a, b = int(s.tri[e]), int(s.tri[nxt(e)])
-            ra, ca, rb, cb = int(s.vr[a]), int(s.vc[a]), int(s.vr[b]), int(s.vc[b])
-            if not any(_on_side(sd, ra, ca, nr, nc) and _on_side(sd, rb, cb, nr, nc)
-                       for sd in sides):
-                continue
-            n = max(abs(rb - ra), abs(cb - ca))
-            dr, dc = (rb - ra) // n, (cb - ca) // n
-            inside = [(ra + i * dr, ca + i * dc) for i in range(1, n)
-                      if want[(ra + i * dr) * nc + ca + i * dc]]
-            if inside:
-                todo.append((a, b, inside))
-    hm.ensure(sum(len(x[2]) for x in todo) + 16, sum(len(x[2]) for x in todo) + 16)
-    s = hm.state
-    for a, b, inside in todo:
-        cur = a
-        for r, c in inside:  # from a towards b: each split leaves the edge p -> b to split
-            e = find_halfedge(s, cur, b)
-            if e < 0 or s.adj[e] >= 0:
-                raise RuntimeError(f"tile border: lost the boundary edge before (row {r}, "
-                                   f"col {c})")
-            p = add_vertex(s, r, c)
-            split_edge(s, e, p, False, True, hm.stack)
-            cur = p
+    nv = int(hm.cnt[0])
+    live = np.flatnonzero(hm.VI[:nv, 2] >= 0)
+    flat = hm.VI[live, 0].astype(np.int64) * nc + hm.VI[live, 1]
+    drop = live[line[flat] & ~want[flat]]
+    gone = hm.remove_vertices(drop)
+    if not gone.all():
+        v = drop[~gone][0]
+        raise RuntimeError(f"tile border: the template vertex at (row {int(hm.VI[v, 0])}, "
+                           f"col {int(hm.VI[v, 1])}) could not be removed")
+    # 2. the chosen samples split the boundary edges they lie on (samples where the tile
+    #    has no cells are outside its mesh and stay out)
+    todo = np.flatnonzero(want)
+    hm.insert_samples(todo[hm.vid[todo] < 0], legalize=True)
     # 3. every chosen vertex the tile has is fixed
-    ids = s.vid[np.flatnonzero(want)]
+    ids = hm.vid[todo]
     hm.fixed[ids[ids >= 0]] = 1
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st, HealthCheck
 
-from heightmesh import halfedge, removal, split
+from heightmesh import geometry, halfedge, removal, split
 from heightmesh.cleanup import clean_up
 from heightmesh.completion import complete
 from heightmesh.halfedge import HalfEdgeMesh
@@ -23,7 +23,7 @@ def two_triangles(rows, cols):
 
 def refiner_for(z, mesh=None):
     field = HeightField.from_array(z)
-    ref = HalfEdgeMesh(field.z, field.z.copy())
+    ref = HalfEdgeMesh(field.z)
     ref.load(mesh if mesh is not None else two_triangles(*z.shape))
     return field, ref
 
@@ -43,21 +43,23 @@ def fbm(rows, cols, seed=0, amp=50.0):
 def test_scan_matches_brute_force_interpolation():
     z = fbm(30, 40)
     field, ref = refiner_for(z)
-    s = ref.state
-    err, worst = halfedge.scan_triangle(s.z, s.zs, s.ncols, 0, 0, 29, 0, 29, 39)
-    # brute force over the same triangle with barycentric weights
-    best = 0.0
-    for r in range(30):
-        for c in range(40):
-            # triangle (0,0) (29,0) (29,39): inside when c <= r*39/29
-            if c * 29 <= r * 39:
-                w_c = c / 39.0
-                w_r = r / 29.0
-                zi = z[0, 0] + (z[29, 0] - z[0, 0]) * w_r + (z[29, 39] - z[29, 0]) * w_c
-                best = max(best, abs(zi - z[r, c]))
-    assert err == pytest.approx(best, rel=1e-9, abs=1e-9)
-    r, c = divmod(worst, 40)
-    assert c * 29 <= r * 39
+    zf = ref.z
+    for scan in (lambda *v: geometry.exact_scan(zf, zf, 40, *v),
+                 lambda *v: geometry.scan(zf, zf, 40, ref.delta, *v, np.inf, np.inf)):
+        err, worst = scan(0, 0, 29, 0, 29, 39)
+        # brute force over the same triangle with barycentric weights
+        best = 0.0
+        for r in range(30):
+            for c in range(40):
+                # triangle (0,0) (29,0) (29,39): inside when c <= r*39/29
+                if c * 29 <= r * 39:
+                    w_c = c / 39.0
+                    w_r = r / 29.0
+                    zi = z[0, 0] + (z[29, 0] - z[0, 0]) * w_r + (z[29, 39] - z[29, 0]) * w_c
+                    best = max(best, abs(zi - z[r, c]))
+        assert err == pytest.approx(best, rel=1e-9, abs=1e-9)
+        r, c = divmod(worst, 40)
+        assert c * 29 <= r * 39
 
 
 @pytest.mark.parametrize("bound", [0.5, 2.0, 8.0])
@@ -171,12 +173,12 @@ def test_split_lands_on_a_sample_of_the_edge():
     z = np.zeros((9, 9))
     z[:, 6:] = 10.0  # a step: the split point follows the data, not the midpoint
     field, ref = refiner_for(z)
-    s = ref.state
+    TI, VI = ref.TI, ref.VI
     # the half-edge along the top row (0,8)->(0,0) lives in triangle (0,2,3)
-    for e in range(6):
-        a, b = s.tri[e], s.tri[halfedge.nxt(e)]
-        if {(s.vr[a], s.vc[a]), (s.vr[b], s.vc[b])} == {(0, 0), (0, 8)}:
-            p = split.split_point(s, e)
+    for e in (4 * t + k for t in range(2) for k in range(3)):
+        a, b = halfedge.org(TI, e), halfedge.org(TI, halfedge.nxt(e))
+        if {(VI[a, 0], VI[a, 1]), (VI[b, 0], VI[b, 1])} == {(0, 0), (0, 8)}:
+            p = split.split_point(ref.z, ref.ncols, TI, VI, e)
             r, c = divmod(p, 9)
             assert r == 0 and 0 < c < 8
             assert c in (5, 6)  # where the step crosses the edge
@@ -215,10 +217,9 @@ def test_split_pass_never_splits_an_edge_between_fixed_vertices():
     energy[1, 0] = 10.0
     dominant = np.ones((2, 2), np.int8)
     region = np.ones(z.size, np.uint8)
-    s = ref.state
     corners = {(0, 0), (32, 0), (32, 32), (0, 32)}
     for r, c in corners:
-        ref.fixed[s.vid[r * 33 + c]] = 1
+        ref.fixed[ref.vid[r * 33 + c]] = 1
     assert split_round(ref, energy, dominant, 16.0, 1.0, region) == 1
     gm = ref.export()
     assert_mesh_ok(gm, field)
@@ -239,24 +240,20 @@ def test_sym3_eigvals_match_numpy():
 
 
 def test_normal_eigenvalues_flat_and_ridge():
-    z = np.zeros((5, 5))
-    field = HeightField.from_array(z)
-    ref = HalfEdgeMesh(field.z, field.z.copy())
-    ref.load(full_grid_mesh(field))
     ring = np.empty(halfedge.MAXPOLY, np.int64)
     tris = np.empty(halfedge.MAXPOLY, np.int64)
-    s = ref.state
-    v = int(s.vid[2 * 5 + 2])
-    l0, l1 = removal.normal_eigvals(s, v, 1.0, 1.0, ring, tris)
-    assert l0 == pytest.approx(0, abs=1e-12) and l1 == pytest.approx(0, abs=1e-12)
-    z2 = np.zeros((5, 5))
-    z2[2, 2] = 3.0  # a spike: normals vary in both directions
-    field2 = HeightField.from_array(z2)
-    ref2 = HalfEdgeMesh(field2.z, field2.z.copy())
-    ref2.load(full_grid_mesh(field2))
-    s2 = ref2.state
-    l0, l1 = removal.normal_eigvals(s2, int(s2.vid[12]), 1.0, 1.0, ring, tris)
-    assert l0 > 0.05 and l1 > 0.05
+    for spike, flat in ((0.0, True), (3.0, False)):
+        z = np.zeros((5, 5))
+        z[2, 2] = spike  # a spike: normals vary in both directions
+        field = HeightField.from_array(z)
+        ref = HalfEdgeMesh(field.z)
+        ref.load(full_grid_mesh(field))
+        v = int(ref.vid[2 * 5 + 2])
+        l0, l1 = removal.normal_eigvals(ref.z, ref.ncols, ref.TI, ref.VI, v, 1.0, 1.0, ring, tris)
+        if flat:
+            assert l0 == pytest.approx(0, abs=1e-12) and l1 == pytest.approx(0, abs=1e-12)
+        else:
+            assert l0 > 0.05 and l1 > 0.05
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -273,15 +270,14 @@ def test_random_fields_complete_and_clean_up_within_bound(rows, cols, seed, boun
 
 def test_state_capacity_stays_within_what_a_triangulation_can_use():
     # vertices are distinct samples and a triangulation of n points has < 2n triangles:
-    # however much a caller reserves, capacity stops there (the doubling once reached 8x)
+    # however much a caller reserves, triangle capacity stops there
     z = np.zeros((30, 40))
     n = z.size
-    s = halfedge.new_state(z, 64, 128)
-    s = halfedge.grow(s, 10 * n, 40 * n)
-    assert len(s.vr) <= n + 64 and len(s.talive) <= 2 * n + 1024
-    assert len(s.vr) >= n and len(s.talive) >= 2 * n  # still room for the full grid mesh
+    hm = HalfEdgeMesh(z, cap_v=64, cap_t=128)
+    hm.ensure(10 * n, 40 * n)
+    assert len(hm.TI) <= 2 * n + 1024
+    assert len(hm.VI) >= n and len(hm.TI) >= 2 * n  # still room for the full grid mesh
     # and a full-resolution mesh built through it is exact and complete
-    from heightmesh.heightfield import HeightField
     import heightmesh
 
     rng = np.random.default_rng(3)
@@ -289,3 +285,100 @@ def test_state_capacity_stays_within_what_a_triangulation_can_use():
     r = heightmesh.mesh(f, max_error=0.0)
     assert r.mesh.n_triangles == 2 * 29 * 39 and r.summary["max_error"] == 0.0
     assert_mesh_ok(r.mesh, f, max_error=0.0)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), pts=st.lists(st.tuples(st.integers(0, 30), st.integers(0, 40)),
+                                                  min_size=3, max_size=3),
+       scale=st.sampled_from([1e-3, 1.0, 1e3, 1e6]), quantised=st.booleans())
+def test_fast_scan_is_exact_where_the_bound_is(seed, pts, scale, quantised):
+    # the kernels' scan: within delta of the evaluator's error, on the same side of
+    # the bound, and the evaluator's own answer at the bound (ties included)
+    rng = np.random.default_rng(seed)
+    z = rng.normal(0, scale, (31, 41))
+    if quantised:
+        z = np.round(z / scale * 4) * scale / 4  # many exact ties
+    z = z.ravel()
+    (r0, c0), (r1, c1), (r2, c2) = pts
+    exact, w_exact = geometry.exact_scan(z, z, 41, r0, c0, r1, c1, r2, c2)
+    delta = geometry.scan_delta(z)
+    fast, w = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, np.inf, np.inf)
+    assert abs(fast - exact) <= delta
+    if exact > 0:
+        assert w >= 0
+    for bound in (exact, np.nextafter(exact, 0.0), np.nextafter(exact, np.inf), 0.5 * exact):
+        got, _ = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, bound, np.inf)
+        assert (got > bound) == (exact > bound)
+    # a scan told to stop above the exact maximum never reports more
+    got, _ = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, exact, exact)
+    assert got <= exact
+    if exact > 0:  # and one told to stop below it says "above"
+        got, _ = geometry.scan(z, z, 41, delta, r0, c0, r1, c1, r2, c2, 0.5 * exact, 0.5 * exact)
+        assert got > 0.5 * exact
+
+
+def test_fixed_vertices_stay_and_edges_between_them_stay_whole():
+    # the tiled meshing fixes tile-border vertices: no pass may remove one, and no
+    # pass may split an edge between two of them (the border is within the bound
+    # here, so the completion never needs to)
+    rows, cols = 49, 57
+    y, x = np.mgrid[0:rows, 0:cols]
+    z = fbm(rows, cols, seed=11) * (x * (cols - 1 - x) * y * (rows - 1 - y)) / (cols * rows) ** 2 * 64
+    z[0, :] = z[-1, :] = z[:, 0] = z[:, -1] = 0.0
+    field, ref = refiner_for(z)
+    border = sorted({(r, c) for r in range(0, rows, 8) for c in (0, cols - 1)}
+                    | {(r, c) for c in range(0, cols, 8) for r in (0, rows - 1)}
+                    | {(0, 0), (0, cols - 1), (rows - 1, 0), (rows - 1, cols - 1)})
+    inner = [(24, 20), (10, 40), (30, 30)]
+    pts = border + inner
+    vids = ref.insert_samples([r * cols + c for r, c in pts])
+    assert (vids >= 0).all()
+    ref.fixed[vids] = 1
+    # free vertices inside, so the level split has edges it may split
+    free = [(r, c) for r in range(4, rows - 4, 6) for c in range(4, cols - 4, 6)
+            if (r, c) not in inner]
+    assert (ref.insert_samples([r * cols + c for r, c in free]) >= 0).all()
+    # every triangle active and the finest level's energy huge: splits everywhere
+    energy = np.full((rows, cols), 1e9)
+    dominant = np.ones((rows, cols), np.int8)
+    region = np.ones(z.size, np.uint8)
+    def border_vertices(gm):
+        return {tuple(v) for v in gm.vertices if v[0] in (0, rows - 1) or v[1] in (0, cols - 1)}
+
+    splits = 0
+    for _ in range(4):
+        splits += split_round(ref, energy, dominant, 1.0, 0.0, region)
+        swap(ref, 0.7, rounds=1)
+    assert splits > 100
+    assert border_vertices(ref.export()) == set(border)  # (b) in the level split
+    remove_flat_vertices(ref, 1.0)  # a threshold every vertex passes
+    complete(ref, 0.5)
+    clean_up(ref, 0.5, alpha=0.7)
+    from heightmesh.cleanup import reduce_to
+
+    reduce_to(ref, 2)
+    gm = ref.export()
+    have = {tuple(v) for v in gm.vertices}
+    assert set(pts) <= have  # (a) every fixed vertex is still there
+    # (b) no vertex appeared on the border between the fixed ones
+    assert border_vertices(gm) == set(border)
+    assert_mesh_ok(gm, field)
+    # and without the cap the bound held throughout: the same run, capped at nothing
+    field2, ref2 = refiner_for(z)
+    v2 = ref2.insert_samples([r * cols + c for r, c in pts])
+    ref2.fixed[v2] = 1
+    complete(ref2, 0.5)
+    clean_up(ref2, 0.5, alpha=0.7)
+    gm2 = ref2.export()
+    assert set(pts) <= {tuple(v) for v in gm2.vertices}
+    assert_mesh_ok(gm2, field2, max_error=0.5)
+
+
+def test_completion_refuses_to_split_a_fixed_border_edge():
+    # a border that is not within the bound: the completion says so instead of
+    # splitting an edge between two fixed vertices (or leaving the bound broken)
+    z = fbm(33, 33, seed=4)
+    field, ref = refiner_for(z)
+    ref.fixed[:4] = 1  # the four corners: the border edges run between them
+    with pytest.raises(RuntimeError, match="fixed border"):
+        complete(ref, 0.01)
