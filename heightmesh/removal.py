@@ -13,7 +13,7 @@ from numba import njit
 
 from .jit import helper, kernel
 
-from .geometry import incircle, min_angle, orient, scan
+from .geometry import incircle, orient, scan
 from .halfedge import (
     MAXPOLY, NV, NVLIVE, TA, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
     link, make_tri, nxt, org, quad, removable_star, set_error, star, twin,
@@ -116,6 +116,31 @@ def _probe_error(z, ncols, VI, a, b, c, pr, pc, pz):
 
 
 @helper
+def _max_cos(ra, ca, rb, cb, rc, cc, sx, sy):
+    """The cosine of a triangle's smallest angle (1 when degenerate): it orders
+    fills as :func:`~heightmesh.geometry.min_angle` does (the arccos is
+    decreasing), without the arccos."""
+    ax = ca * sx
+    ay = -ra * sy
+    bx = cb * sx
+    by = -rb * sy
+    cx = cc * sx
+    cy = -rc * sy
+    la2 = (bx - cx) ** 2 + (by - cy) ** 2
+    lb2 = (ax - cx) ** 2 + (ay - cy) ** 2
+    lc2 = (ax - bx) ** 2 + (ay - by) ** 2
+    la = np.sqrt(la2)
+    lb = np.sqrt(lb2)
+    lc = np.sqrt(lc2)
+    if la == 0.0 or lb == 0.0 or lc == 0.0:
+        return 1.0
+    c0 = (lb * lb + lc * lc - la * la) / (2.0 * lb * lc)
+    c1 = (la * la + lc * lc - lb * lb) / (2.0 * la * lc)
+    c2 = (la * la + lb * lb - lc * lc) / (2.0 * la * lb)
+    return min(1.0, max(-1.0, max(c0, max(c1, c2))))
+
+
+@helper
 def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choice, terr_t,
                      worst_t, limit, hbound, cache, pr, pc, pz):
     """Best triangulation of the polygon ring[0..k-1] (CCW) by dynamic programming.
@@ -170,8 +195,8 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                 if mode == MIN_ERROR:
                     tc = ev
                 else:
-                    tc = -min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
-                                    VI[c, VC], sx, sy)
+                    tc = _max_cos(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                                  VI[c, VC], sx, sy)
                 m = max(sub, tc)
                 if m < best:
                     best = m
