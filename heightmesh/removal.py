@@ -13,7 +13,8 @@ from numba import njit
 
 from .jit import helper, kernel
 
-from .geometry import incircle, orient, scan
+from .evaluation import _interp, _setup, _sort3, _span
+from .geometry import EXACT_BOX, incircle, orient, scan
 from .halfedge import (
     MAXPOLY, NV, NVLIVE, TA, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
     link, make_tri, nxt, org, quad, removable_star, set_error, star, twin,
@@ -116,6 +117,66 @@ def _probe_error(z, ncols, VI, a, b, c, pr, pc, pz):
 
 
 @helper
+def _exact_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
+    """:func:`~heightmesh.geometry.exact_scan` (the evaluator's arithmetic), but
+    returning as soon as one sample's error is above ``stop`` (then that error,
+    not the maximum)."""
+    za = z[r0 * ncols + c0]
+    zb = z[r1 * ncols + c1]
+    zc = z[r2 * ncols + c2]
+    r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area == 0:
+        return 0.0, -1
+    rmin = min(r0, min(r1, r2))
+    rmax = max(r0, max(r1, r2))
+    cmin0 = min(c0, min(c1, c2))
+    cmax0 = max(c0, max(c1, c2))
+    best = 0.0
+    worst = -1
+    for r in range(rmin, rmax + 1):
+        a0 = sg * (r2 - r1)
+        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
+        a1 = sg * (r0 - r2)
+        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
+        a2 = sg * (r1 - r0)
+        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+        lo, hi = _span(a0, b0, cmin0, cmax0)
+        lo, hi = _span(a1, b1, lo, hi)
+        lo, hi = _span(a2, b2, lo, hi)
+        base = r * ncols
+        for c in range(lo, hi + 1):
+            v = zs[base + c]
+            if v != v:
+                continue
+            e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, a0 * c + b0, a1 * c + b1,
+                            a2 * c + b2, area, r, c) - v)
+            if e > best:
+                best = e
+                worst = base + c
+                if best > stop:
+                    return best, worst
+    return best, worst
+
+
+@helper
+def scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
+    """:func:`~heightmesh.geometry.scan`, with the small triangles' exact scan
+    also stopping once an error is above ``stop`` (the fast scan of larger ones
+    stops by itself). Below ``stop`` the result is the scan's, to the bit."""
+    ra = np.int64(ra)
+    ca = np.int64(ca)
+    rb = np.int64(rb)
+    cb = np.int64(cb)
+    rc = np.int64(rc)
+    cc = np.int64(cc)
+    if (max(ra, max(rb, rc)) - min(ra, min(rb, rc)) + 1) * (
+            max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
+        return _exact_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, stop)
+    return scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop)
+
+
+@helper
 def _max_cos(ra, ca, rb, cb, rc, cc, sx, sy):
     """The cosine of a triangle's smallest angle (1 when degenerate): it orders
     fills as :func:`~heightmesh.geometry.min_angle` does (the arccos is
@@ -178,6 +239,14 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                 a = ring[i]
                 b = ring[l]
                 c = ring[j]
+                tc = 0.0
+                if mode != MIN_ERROR:
+                    # the angle first: a triangle that cannot beat the best fill so
+                    # far is not scanned
+                    tc = _max_cos(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                                  VI[c, VC], sx, sy)
+                    if max(sub, tc) >= best:
+                        continue
                 ev = 0.0
                 w = -1
                 if mode != DELAUNAY:
@@ -189,14 +258,21 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                             continue
                         if mode == MIN_ERROR and max(sub, pe - 2.0 * delta) >= best:
                             continue
-                    ev, w = cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit)
+                    if cache[0].shape[0] > 0:
+                        ev, w = cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound,
+                                            limit)
+                    else:
+                        # the scan may stop once the triangle is surely out: above the
+                        # limit, or (smallest error) above the best fill so far
+                        stop = limit
+                        if mode == MIN_ERROR and best < stop:
+                            stop = best
+                        ev, w = scan_until(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR],
+                                           VI[b, VC], VI[c, VR], VI[c, VC], hbound, stop)
                     if ev > limit:
                         continue
                 if mode == MIN_ERROR:
                     tc = ev
-                else:
-                    tc = _max_cos(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
-                                  VI[c, VC], sx, sy)
                 m = max(sub, tc)
                 if m < best:
                     best = m
