@@ -105,12 +105,12 @@ def cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit):
 @helper
 def _probe_error(z, ncols, VI, a, b, c, pr, pc, pz):
     """The plane error at sample (pr, pc) of height pz in triangle (a, b, c), or
-    -1 when the sample is outside it."""
+    -1 when the sample is outside it or the triangle is not CCW."""
     ra, ca, rb, cb, rc, cc = VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC]
     wa = orient(rb, cb, rc, cc, pr, pc)
     wb = orient(rc, cc, ra, ca, pr, pc)
     wc = orient(ra, ca, rb, cb, pr, pc)
-    if wa < 0 or wb < 0 or wc < 0:
+    if wa < 0 or wb < 0 or wc < 0 or wa + wb + wc <= 0:
         return -1.0
     zi = (wa * z[ra * ncols + ca] + wb * z[rb * ncols + cb] + wc * z[rc * ncols + cc]) / (wa + wb + wc)
     return abs(zi - pz)
@@ -234,30 +234,31 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                 sub = max(cost[i, l], cost[l, j])
                 if sub >= best:
                     continue
-                if not _tri_ok(VI, ring, k, i, l, j):
-                    continue
                 a = ring[i]
                 b = ring[l]
                 c = ring[j]
+                # cheap tests first, the triangle's validity (O(k)) and its scan last
                 tc = 0.0
                 if mode != MIN_ERROR:
-                    # the angle first: a triangle that cannot beat the best fill so
-                    # far is not scanned
+                    # the angle: a triangle that cannot beat the best fill so far
+                    # is not looked at further
                     tc = _max_cos(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
                                   VI[c, VC], sx, sy)
                     if max(sub, tc) >= best:
                         continue
+                if probe:
+                    # the removed vertex's own sample: a triangle it rules out is
+                    # not scanned, nor one it shows cannot beat the best so far
+                    pe = _probe_error(z, ncols, VI, a, b, c, pr, pc, pz)
+                    if pe > plimit:
+                        continue
+                    if mode == MIN_ERROR and max(sub, pe - 2.0 * delta) >= best:
+                        continue
+                if not _tri_ok(VI, ring, k, i, l, j):
+                    continue
                 ev = 0.0
                 w = -1
                 if mode != DELAUNAY:
-                    if probe:
-                        # the removed vertex's own sample: a triangle it rules out is
-                        # not scanned, nor one it shows cannot beat the best so far
-                        pe = _probe_error(z, ncols, VI, a, b, c, pr, pc, pz)
-                        if pe > plimit:
-                            continue
-                        if mode == MIN_ERROR and max(sub, pe - 2.0 * delta) >= best:
-                            continue
                     if cache[0].shape[0] > 0:
                         ev, w = cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound,
                                             limit)
