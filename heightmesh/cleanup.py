@@ -403,14 +403,15 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
                           tj * TILE - shift, (tj + 1) * TILE - shift], axis=1).astype(np.int64)
         work = np.diff(tstart)
         nth = max(1, numba.get_num_threads())
-        for color in range(4):
-            tiles = np.flatnonzero(((ti % 2) * 2 + (tj % 2) == color) & (work > 0))
-            # each thread runs a contiguous share of the loop: deal the tiles out by
-            # size so the shares match (only the timing depends on this)
-            tiles = tiles[np.argsort(-work[tiles], kind="stable")]
-            tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
-            removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
-                              hole_mode=hole_mode, quick=quick)
+        # all tiles at once: a removal reads and writes only triangles whose three
+        # vertices lie in its tile (see _local), so no tile sees another's work
+        tiles = np.flatnonzero(work > 0)
+        # each thread runs a contiguous share of the loop: deal the tiles out by
+        # size so the shares match (only the timing depends on this)
+        tiles = tiles[np.argsort(-work[tiles], kind="stable")]
+        tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
+        removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
+                          hole_mode=hole_mode, quick=quick)
         cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
         status[:] = 0
         if not len(cands):
