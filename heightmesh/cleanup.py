@@ -353,8 +353,11 @@ TILE = 192  # samples a side of the tiles the clean-up runs in (fixed: results d
 def _touched(hm, since: int) -> np.ndarray:
     """Live, non-fixed vertices of triangles made at epoch ``since`` or later."""
     T = hm.TI[: int(hm.cnt[NT])]
-    v = np.unique(T[(T[:, TA] >= 0) & (T[:, TSTAMP] >= since), :3])
-    return v[(hm.VI[v, VHE] >= 0) & (hm.fixed[v] == 0)].astype(np.int64)
+    nv = int(hm.cnt[NV])
+    mark = np.zeros(nv, np.bool_)
+    mark[T[(T[:, TA] >= 0) & (T[:, TSTAMP] >= since), :3].ravel()] = True
+    mark &= (hm.VI[:nv, VHE] >= 0) & (hm.fixed[:nv] == 0)
+    return np.flatnonzero(mark).astype(np.int64)
 
 
 def _phase(hm, bound, cands, tstart, vstart, tiles, boxes, status, max_live=0,
