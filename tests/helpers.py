@@ -4,6 +4,9 @@
 """
 from __future__ import annotations
 
+import json
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -181,3 +184,24 @@ def assert_written_mesh_ok(dem, mesh_path, max_error=None, **read_kw) -> dict:
     faults = check_arrays(loaded.positions, loaded.faces)
     assert not faults, (mesh_path, faults)
     return s
+
+
+ROOT = Path(__file__).resolve().parent.parent
+GLTF_VALIDATE_JS = ROOT / "tests" / "gltf_validate.js"
+
+
+def gltf_validator_missing() -> str | None:
+    """Why the Khronos glTF-Validator cannot run here (None when it can)."""
+    if shutil.which("node") is None:
+        return "node is not installed"
+    if not (ROOT / "node_modules" / "gltf-validator").is_dir():
+        return "node_modules/gltf-validator missing (run npm install)"
+    return None
+
+
+def run_gltf_validator(path, timeout=120) -> tuple[int, dict]:
+    """The validator's exit status and JSON report on one glTF/GLB file."""
+    proc = subprocess.run(["node", str(GLTF_VALIDATE_JS), str(path)], capture_output=True,
+                          text=True, cwd=ROOT, timeout=timeout, check=False)
+    assert proc.returncode in (0, 1), proc.stderr
+    return proc.returncode, json.loads(proc.stdout)

@@ -13,11 +13,9 @@ from hypothesis import given, settings, strategies as st
 from heightmesh import tiling
 from heightmesh.distributed import Engine
 from heightmesh.evaluation import _edge_interp, sample_errors
-from heightmesh.gridmesh import GridMesh
-from heightmesh.job import Job, run_job
 from heightmesh.pipeline import MeshOptions, _offset, _shifted
 from heightmesh.readers import read
-from heightmesh.tiled import TiledMesher, run_tiles, tile_jobs, prepare, tile_task
+from heightmesh.tiled import tile_jobs, prepare, tile_task
 from helpers import assert_mesh_ok, run_cli, write_tif
 
 

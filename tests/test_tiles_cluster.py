@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -91,7 +90,6 @@ def cluster(tmp_path):
                  "--host", "127.0.0.1", "--name", f"w{k}", "--local-directory",
                  str(tmp_path / f"w{k}")],
                 stdout=open(logs / f"w{k}.log", "w"), stderr=subprocess.STDOUT))
-        from distributed import Client
 
         _wait_for(lambda: _workers(addr) == 2, "two workers to join")
         yield addr, procs

@@ -10,42 +10,22 @@ viewer loads it in test_tileset_viewer.py.
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
-from pyproj import CRS, Transformer
+from pyproj import CRS
 
 import tileset_site as S
-from helpers import assert_mesh_ok
+from helpers import assert_mesh_ok, gltf_validator_missing, run_gltf_validator
 from heightmesh.evaluation import sample_errors
 from heightmesh.gridmesh import GridMesh
 from heightmesh.tileset import assemble, box_corners, record_from_glb, skirt_shortfalls
-
-ROOT = Path(__file__).resolve().parent.parent
-VALIDATE_JS = ROOT / "tests" / "gltf_validate.js"
-
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
     out = tmp_path_factory.mktemp("site")
     ts, recs, pl, f = S.build(out)
     return out, ts, recs, pl, f
-
-
-def _tiles(ts):
-    return list(S.walk(ts["root"]))
-
-
-def _inside(points, box, tol):
-    b = np.asarray(box, dtype=np.float64)
-    c, axes = b[:3], b[3:].reshape(3, 3)
-    # axis-aligned boxes here: half-lengths on the diagonal
-    assert np.count_nonzero(axes - np.diag(np.diag(axes))) == 0
-    half = np.diag(axes)
-    return np.all(np.abs(np.asarray(points) - c) <= half + tol, axis=1)
 
 
 # --------------------------------------------------------------------------- structure
@@ -59,7 +39,7 @@ def test_layout_and_asset(site):
     assert info["placement"]["georeferenced"] is True
     assert any("no vertical datum" in w for w in info["placement"]["warnings"])
     assert info["levels"] == 3
-    tiles = _tiles(doc)
+    tiles = S.tiles(doc)
     assert len(tiles) == 16 + 4 + 1
     for tile, _, _ in tiles:
         x = tile["extras"]
@@ -74,7 +54,7 @@ def test_layout_and_asset(site):
 
 def test_geometric_errors_never_rise_toward_the_leaves(site):
     _, ts, recs, _, _ = site
-    for tile, _, parent in _tiles(ts):
+    for tile, _, parent in S.tiles(ts):
         assert tile["geometricError"] >= tile["extras"]["measured_error"]
         if parent is not None:
             assert tile["geometricError"] <= parent["geometricError"]
@@ -88,38 +68,24 @@ def test_geometric_errors_never_rise_toward_the_leaves(site):
 
 def test_children_boxes_lie_inside_their_parents(site):
     _, ts, _, _, _ = site
-    for tile, world, parent in _tiles(ts):
+    for tile, world, parent in S.tiles(ts):
         if parent is None:
             continue
-        pworld = next(w for t, w, _ in _tiles(ts) if t is parent)
+        pworld = next(w for t, w, _ in S.tiles(ts) if t is parent)
         corners = box_corners(tile["boundingVolume"]["box"], world)
         local = (corners - pworld[:3, 3]) @ pworld[:3, :3]
-        assert np.all(_inside(local, parent["boundingVolume"]["box"], 1e-6))
+        assert np.all(S.inside(local, parent["boundingVolume"]["box"], 1e-6))
 
 
 # --------------------------------------------------------------------------- content
-
-def _to_grid(world, local, f):
-    """Tile-frame positions -> (row, col, height) on the raster, with pyproj directly."""
-    ecef = local @ world[:3, :3].T + world[:3, 3]
-    back = Transformer.from_crs("EPSG:4978", CRS(S.UTM33N).to_3d(), always_xy=True)
-    e, n, h = back.transform(ecef[:, 0], ecef[:, 1], ecef[:, 2])
-    col, row = ~f.transform @ (np.asarray(e), np.asarray(n))
-    return np.asarray(row) - 0.5, np.asarray(col) - 0.5, np.asarray(h)
-
 
 def test_every_tile_is_where_the_raster_says_and_within_its_declared_error(site):
     """An independent evaluation of each GLB's surface: its vertices taken back to the
     raster's grid through pyproj (no heightmesh placement code), checked as samples
     with their own heights, and the mesh evaluated at every sample of the raster."""
     out, ts, recs, _, f = site
-    for tile, world, _ in _tiles(ts):
-        gltf, binary = S.read_glb(out / tile["content"]["uri"])
-        pos, faces = S.glb_mesh(gltf, binary, "surface")
-        row, col, h = _to_grid(world, pos, f)
-        ri, ci = np.rint(row).astype(np.int64), np.rint(col).astype(np.int64)
-        assert np.abs(row - ri).max() < 1e-4 and np.abs(col - ci).max() < 1e-4  # 16 m pixels
-        np.testing.assert_allclose(h, f.z[ri, ci], atol=2e-3)  # each vertex a sample, its height
+    for tile, world, _ in S.tiles(ts):
+        ri, ci, faces, gltf = S.surface_on_grid(out, tile, world, f)
         gm = GridMesh(np.column_stack([ri, ci]), faces)
         err = sample_errors(gm, f).summary()
         assert err["max_error"] <= tile["geometricError"]
@@ -131,12 +97,12 @@ def test_every_tile_is_where_the_raster_says_and_within_its_declared_error(site)
 
 def test_leaf_surfaces_are_clean_meshes_within_the_bound(site):
     out, ts, _, _, f = site
-    for tile, world, _ in _tiles(ts):
+    for tile, world, _ in S.tiles(ts):
         if tile["extras"]["level"]:
             continue
         gltf, binary = S.read_glb(out / tile["content"]["uri"])
         pos, faces = S.glb_mesh(gltf, binary, "surface")
-        row, col, _ = _to_grid(world, pos, f)
+        row, col, _ = S.to_grid(world, pos, f)
         r0, c0, rows, cols = tile["extras"]["window"]
         gm = GridMesh(np.column_stack([np.rint(row) - r0, np.rint(col) - c0]).astype(np.int64), faces)
         sub = S.HeightField.from_array(f.z[r0:r0 + rows, c0:c0 + cols])
@@ -145,17 +111,17 @@ def test_leaf_surfaces_are_clean_meshes_within_the_bound(site):
 
 def test_content_and_skirts_lie_inside_their_boxes(site):
     out, ts, _, _, _ = site
-    for tile, _, _ in _tiles(ts):
+    for tile, _, _ in S.tiles(ts):
         gltf, binary = S.read_glb(out / tile["content"]["uri"])
         assert [m["name"] for m in gltf["meshes"]] == ["surface", "skirt"]
         for name in ("surface", "skirt"):
             pos, _ = S.glb_mesh(gltf, binary, name)
-            assert np.all(_inside(pos, tile["boundingVolume"]["box"], 0.0))
+            assert np.all(S.inside(pos, tile["boundingVolume"]["box"], 0.0))
 
 
 def test_skirts_hang_from_the_tile_edges_deeper_than_the_declared_error(site):
     out, ts, _, _, _ = site
-    for tile, _, _ in _tiles(ts):
+    for tile, _, _ in S.tiles(ts):
         gltf, binary = S.read_glb(out / tile["content"]["uri"])
         surf, _ = S.glb_mesh(gltf, binary, "surface")
         skirt, sfaces = S.glb_mesh(gltf, binary, "skirt")
@@ -171,25 +137,15 @@ def test_skirts_hang_from_the_tile_edges_deeper_than_the_declared_error(site):
         assert gltf["asset"]["extras"]["skirt_triangles"] == len(sfaces)
 
 
-def _validator_available():
-    if shutil.which("node") is None:
-        return "node is not installed"
-    if not (ROOT / "node_modules" / "gltf-validator").is_dir():
-        return "node_modules/gltf-validator missing (run npm install)"
-    return None
-
-
 def test_every_glb_is_clean_under_the_gltf_validator(site):
-    reason = _validator_available()
+    reason = gltf_validator_missing()
     if reason:
         pytest.skip(reason)
     out, ts, _, _, _ = site
-    for tile, _, _ in _tiles(ts):
+    for tile, _, _ in S.tiles(ts):
         path = out / tile["content"]["uri"]
-        proc = subprocess.run(["node", str(VALIDATE_JS), str(path)], capture_output=True,
-                              text=True, timeout=120)
-        report = json.loads(proc.stdout)
-        assert proc.returncode == 0, (path, report["issues"])
+        code, report = run_gltf_validator(path)
+        assert code == 0, (path, report["issues"])
         assert report["info"]["drawCallCount"] == 2
 
 
@@ -210,7 +166,7 @@ def test_an_ungeoreferenced_raster_gets_a_local_frame(tmp_path):
     info = ts["asset"]["extras"]["heightmesh"]["placement"]
     assert info["georeferenced"] is False and info["frame"] == "local"
     assert "cannot be placed on the globe" in info["warnings"][0]
-    for tile, world, _ in _tiles(ts):
+    for tile, world, _ in S.tiles(ts):
         np.testing.assert_array_equal(world[:3, :3], np.eye(3))  # translations only
         gltf, binary = S.read_glb(tmp_path / tile["content"]["uri"])
         pos, _ = S.glb_mesh(gltf, binary, "surface")
@@ -237,10 +193,10 @@ def test_a_tile_without_valid_cells_is_left_out(tmp_path):
     f.z[:, :65] = np.nan  # the western half is nodata
     f.valid[:, :65] = False
     ts, recs, _, _ = S.build(tmp_path, f, tile_size=32)
-    keys = {tuple(t["extras"][k] for k in ("level", "ty", "tx")) for t, _, _ in _tiles(ts)}
+    keys = {tuple(t["extras"][k] for k in ("level", "ty", "tx")) for t, _, _ in S.tiles(ts)}
     assert (0, 0, 0) not in keys and (0, 0, 3) in keys
     assert not (tmp_path / "tileset/0/0/0.glb").exists()
-    assert all(t["extras"]["measured_error"] is not None for t, _, _ in _tiles(ts))
+    assert all(t["extras"]["measured_error"] is not None for t, _, _ in S.tiles(ts))
 
 
 def test_skirts_deeper_than_the_children_need_are_rebuilt(tmp_path):
@@ -271,12 +227,12 @@ def test_assemble_keeps_a_root_over_several_top_tiles(site):
     root = ts["root"]
     assert "content" not in root and len(root["children"]) == 16
     assert root["geometricError"] == max(r["error"] for r in leaves)
-    for tile, world, parent in _tiles(ts):
+    for tile, world, parent in S.tiles(ts):
         if parent is root:
             corners = box_corners(tile["boundingVolume"]["box"], world)
             rw = S.walk(root).__next__()[1]
             local = (corners - rw[:3, 3]) @ rw[:3, :3]
-            assert np.all(_inside(local, root["boundingVolume"]["box"], 1e-6))
+            assert np.all(S.inside(local, root["boundingVolume"]["box"], 1e-6))
 
 
 def test_each_glb_carries_its_record_so_a_resumed_run_can_reassemble(site):
@@ -301,7 +257,7 @@ def test_triangles_face_up_and_skirts_face_out_whatever_the_transform(tmp_path, 
          else Affine(S.PIXEL, 0.0, 492000.0, 0.0, -S.PIXEL, 5210000.0))
     f = S.HeightField.from_array(z, transform=t, crs=S.UTM33N)
     ts, _, _, _ = S.build(tmp_path, f, tile_size=64)
-    for tile, _, _ in _tiles(ts):
+    for tile, _, _ in S.tiles(ts):
         gltf, binary = S.read_glb(tmp_path / tile["content"]["uri"])
         pos, faces = S.glb_mesh(gltf, binary, "surface")
         a, b, c = pos[faces[:, 0]], pos[faces[:, 1]], pos[faces[:, 2]]

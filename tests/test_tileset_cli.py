@@ -11,21 +11,18 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import tileset_site as S
-from helpers import assert_mesh_ok, run_cli, write_tif
+from helpers import assert_mesh_ok, gltf_validator_missing, run_cli, run_gltf_validator, write_tif
 from heightmesh import lod
 from heightmesh.evaluation import sample_errors
 from heightmesh.gridmesh import GridMesh
 from heightmesh.heightfield import HeightField
 from heightmesh.tileset import box_corners
-from test_tileset import VALIDATE_JS, _inside, _to_grid, _validator_available
 
 pytestmark = pytest.mark.slow
 
@@ -39,10 +36,6 @@ def site(tmp_path_factory):
             "tif": d / "site.tif"}
 
 
-def _tiles(ts):
-    return list(S.walk(ts["root"]))
-
-
 def _key(tile):
     x = tile["extras"]
     return (x["level"], x["ty"], x["tx"])
@@ -52,15 +45,10 @@ def _surfaces(out, ts, f):
     """Every tile's surface taken back to the raster's grid with pyproj (no heightmesh
     placement code): {key: (GridMesh in raster (row, col), tile)}."""
     got = {}
-    for tile, world, _ in _tiles(ts):
+    for tile, world, _ in S.tiles(ts):
         if "content" not in tile:
             continue
-        gltf, binary = S.read_glb(out / tile["content"]["uri"])
-        pos, faces = S.glb_mesh(gltf, binary, "surface")
-        row, col, h = _to_grid(world, pos, f)
-        ri, ci = np.rint(row).astype(np.int64), np.rint(col).astype(np.int64)
-        assert np.abs(row - ri).max() < 1e-4 and np.abs(col - ci).max() < 1e-4
-        np.testing.assert_allclose(h, f.z[ri, ci], atol=2e-3)  # each vertex a sample
+        ri, ci, faces, _ = S.surface_on_grid(out, tile, world, f)
         got[_key(tile)] = (GridMesh(np.column_stack([ri, ci]), faces), tile)
     return got
 
@@ -109,7 +97,7 @@ def _check_levels_crack_free(surf, f, tile_size, max_error):
 def test_the_command_writes_the_pyramid_beside_the_tiles(site):
     out, ts, man = site["out"], site["ts"], site["man"]
     assert ts["asset"]["version"] == "1.1"
-    tiles = _tiles(ts)
+    tiles = S.tiles(ts)
     assert len(tiles) == 16 + 4 + 1 and man["tileset"]["lod_levels"] == 3
     for tile, _, _ in tiles:
         x = tile["extras"]
@@ -136,15 +124,15 @@ def test_the_command_writes_the_pyramid_beside_the_tiles(site):
 
 def test_boxes_nest_and_errors_never_rise_toward_the_leaves(site):
     ts = site["ts"]
-    worlds = {id(t): w for t, w, _ in _tiles(ts)}
-    for tile, world, parent in _tiles(ts):
+    worlds = {id(t): w for t, w, _ in S.tiles(ts)}
+    for tile, world, parent in S.tiles(ts):
         assert tile["geometricError"] >= tile["extras"]["measured_error"]
         if parent is None:
             continue
         assert tile["geometricError"] <= parent["geometricError"]
         pw = worlds[id(parent)]
         local = (box_corners(tile["boundingVolume"]["box"], world) - pw[:3, 3]) @ pw[:3, :3]
-        assert np.all(_inside(local, parent["boundingVolume"]["box"], 1e-6))
+        assert np.all(S.inside(local, parent["boundingVolume"]["box"], 1e-6))
     assert ts["geometricError"] >= ts["root"]["geometricError"]
 
 
@@ -186,14 +174,13 @@ def test_each_level_is_crack_free_on_its_lattice(site):
 
 
 def test_every_content_glb_is_clean_under_the_gltf_validator(site):
-    reason = _validator_available()
+    reason = gltf_validator_missing()
     if reason:
         pytest.skip(reason)
-    for tile, _, _ in _tiles(site["ts"]):
+    for tile, _, _ in S.tiles(site["ts"]):
         path = site["out"] / tile["content"]["uri"]
-        proc = subprocess.run(["node", str(VALIDATE_JS), str(path)], capture_output=True,
-                              text=True, timeout=120)
-        assert proc.returncode == 0, (path, json.loads(proc.stdout)["issues"])
+        code, report = run_gltf_validator(path)
+        assert code == 0, (path, report["issues"])
         gltf, _ = S.read_glb(path)
         assert [m["name"] for m in gltf["meshes"]] == ["surface", "skirt"]
         assert gltf["asset"]["extras"]["skirt_depth"] >= tile["geometricError"]
@@ -289,7 +276,7 @@ def test_tileset_options_and_their_usage_errors(tmp_path):
     root = ts["root"]  # two levels do not reach one tile: a root without content holds them
     assert "content" not in root and len(root["children"]) == 4
     assert [e["level"] for e in man["tileset"]["levels"]] == [0, 1]
-    for tile, _, _ in _tiles(ts):
+    for tile, _, _ in S.tiles(ts):
         if "content" in tile:
             gltf, _ = S.read_glb(out / tile["content"]["uri"])
             assert [m["name"] for m in gltf["meshes"]] == ["surface"]
@@ -335,7 +322,7 @@ def test_an_ungeoreferenced_raster_gets_a_local_frame_with_a_warning(tmp_path):
     assert "cannot be placed on the globe" in res.output
     pl = ts["asset"]["extras"]["heightmesh"]["placement"]
     assert pl["georeferenced"] is False and pl["frame"] == "local"
-    for tile, world, _ in _tiles(ts):
+    for tile, world, _ in S.tiles(ts):
         np.testing.assert_array_equal(world[:3, :3], np.eye(3))  # translations only
         if "content" in tile:
             gltf, binary = S.read_glb(out / tile["content"]["uri"])

@@ -2,10 +2,8 @@
 Khronos glTF-Validator, plus the atomic-write rules."""
 import json
 import os
-import shutil
 import stat
 import struct
-import subprocess
 from pathlib import Path
 
 import meshio
@@ -22,7 +20,7 @@ from heightmesh import outputs, writers
 from heightmesh.coords import mesh_positions, orient_faces, output_frame
 from heightmesh.errors import OutputError
 from heightmesh.heightfield import HeightField
-from helpers import grid_faces, grid_vertices
+from helpers import gltf_validator_missing, grid_faces, grid_vertices, run_gltf_validator
 from heightmesh.writers import (
     encode_glb,
     encode_obj,
@@ -32,7 +30,6 @@ from heightmesh.writers import (
 )
 
 ROOT = Path(__file__).resolve().parent.parent
-VALIDATE_JS = ROOT / "tests" / "gltf_validate.js"
 UTM33 = CRS.from_epsg(32633).to_wkt()
 
 
@@ -337,23 +334,12 @@ def test_glb_rejects_nan_and_empty():
 
 # ---------------------------------------------------------------------------- validator
 
-def _validator_available():
-    if shutil.which("node") is None:
-        return "node is not installed"
-    if not (ROOT / "node_modules" / "gltf-validator").is_dir():
-        return "node_modules/gltf-validator missing (run npm install)"
-    return None
-
-
-needs_validator = pytest.mark.skipif(_validator_available() is not None,
-                                     reason=str(_validator_available()))
+needs_validator = pytest.mark.skipif(gltf_validator_missing() is not None,
+                                     reason=str(gltf_validator_missing()))
 
 
 def run_validator(path):
-    proc = subprocess.run(["node", str(VALIDATE_JS), str(path)], capture_output=True,
-                          text=True, cwd=ROOT, check=False)
-    assert proc.returncode in (0, 1), proc.stderr
-    return json.loads(proc.stdout)
+    return run_gltf_validator(path)[1]
 
 
 @needs_validator

@@ -135,3 +135,42 @@ def walk(tile: dict, parent_world=None, parent=None):
     yield tile, world, parent
     for child in tile.get("children", []):
         yield from walk(child, world, tile)
+
+
+def tiles(ts: dict) -> list:
+    """(tile, world matrix, parent) for every tile of a tileset document."""
+    return list(walk(ts["root"]))
+
+
+def inside(points, box, tol):
+    """Which points lie in an axis-aligned 3D Tiles ``box`` (in the box's frame)."""
+    b = np.asarray(box, dtype=np.float64)
+    c, axes = b[:3], b[3:].reshape(3, 3)
+    # axis-aligned boxes here: half-lengths on the diagonal
+    assert np.count_nonzero(axes - np.diag(np.diag(axes))) == 0
+    half = np.diag(axes)
+    return np.all(np.abs(np.asarray(points) - c) <= half + tol, axis=1)
+
+
+def to_grid(world, local, f):
+    """Tile-frame positions -> (row, col, height) on the raster, with pyproj directly
+    (no heightmesh placement code)."""
+    from pyproj import CRS, Transformer
+
+    ecef = local @ world[:3, :3].T + world[:3, 3]
+    back = Transformer.from_crs("EPSG:4978", CRS(UTM33N).to_3d(), always_xy=True)
+    e, n, h = back.transform(ecef[:, 0], ecef[:, 1], ecef[:, 2])
+    col, row = ~f.transform @ (np.asarray(e), np.asarray(n))
+    return np.asarray(row) - 0.5, np.asarray(col) - 0.5, np.asarray(h)
+
+
+def surface_on_grid(out_dir, tile, world, f):
+    """A tile's surface mesh taken back to the raster's grid: (rows, cols, faces, gltf),
+    after checking that each vertex lands on a sample and carries its height."""
+    gltf, binary = read_glb(Path(out_dir) / tile["content"]["uri"])
+    pos, faces = glb_mesh(gltf, binary, "surface")
+    row, col, h = to_grid(world, pos, f)
+    ri, ci = np.rint(row).astype(np.int64), np.rint(col).astype(np.int64)
+    assert np.abs(row - ri).max() < 1e-4 and np.abs(col - ci).max() < 1e-4  # 16 m pixels
+    np.testing.assert_allclose(h, f.z[ri, ci], atol=2e-3)  # each vertex a sample, its height
+    return ri, ci, faces, gltf
