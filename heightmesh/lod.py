@@ -273,7 +273,9 @@ def measure_errors(mesh: GridMesh, heights, read: Reader, window,
                 best, worst = float(e.flat[k]), (a + k // nb, b + k % nb)
             ev = e[use]
             n += int(ev.size)
-            total2 += float(np.dot(ev, ev))
+            # numpy's own pairwise sum, not np.dot: BLAS splits a dot product by its
+            # thread count, and the bytes must not depend on the worker's threads
+            total2 += float(np.sum(ev * ev))
     return TileErrors(best, math.sqrt(total2 / n) if n else 0.0, worst, n, uncovered)
 
 

@@ -215,3 +215,28 @@ def test_ctrl_c_during_a_tileset_run_leaves_no_tileset_and_resume_finishes(raste
     assert (fresh / "tileset.json").read_bytes() == (out / "tileset.json").read_bytes()
     assert _strip(json.loads((fresh / "manifest.json").read_text())) == \
         _strip(json.loads((out / "manifest.json").read_text()))
+
+
+def test_a_tileset_on_an_external_cluster_is_the_local_one(raster, tmp_path, cluster):
+    """tiles --tileset reached through --scheduler (the pyramid's task graph passes
+    futures between tasks): every content file, tileset.json and the manifest are the
+    bytes a local cluster of one worker writes."""
+    addr, _ = cluster
+    args = [*ARGS, "--tileset"]
+    ext, local = tmp_path / "ext", tmp_path / "local"
+    r = subprocess.run(HM + ["tiles", str(raster), *args, "--out-dir", str(ext),
+                             "--scheduler", addr, "-q"], capture_output=True, text=True,
+                       timeout=WAIT)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run(HM + ["tiles", str(raster), *args, "--out-dir", str(local),
+                             "--workers", "1", "-q"], capture_output=True, text=True,
+                       timeout=WAIT)
+    assert r.returncode == 0, r.stderr
+    got = _digest(ext)
+    assert any(k.startswith("tileset/") for k in got) and got == _digest(local)
+    ts = json.loads((ext / "tileset.json").read_text())
+    assert ts["asset"]["version"] == "1.1"
+    assert (ext / "tileset.json").read_bytes() == (local / "tileset.json").read_bytes()
+    assert _strip(json.loads((ext / "manifest.json").read_text())) == \
+        _strip(json.loads((local / "manifest.json").read_text()))
+    assert not list(ext.rglob("*.tmp"))
