@@ -341,7 +341,10 @@ def engine(workers: int | None = None, scheduler: str | None = None,
                 share = max(1, min(share, int(os.environ["NUMBA_NUM_THREADS"])))
             cluster = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, memory_limit=memory_limit or memory_per_worker(n),
+                # no dashboard; the scheduler's HTTP server (health, metrics) on a free
+                # port, so another cluster on :8787 (a notebook's) draws no warning
+                dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                memory_limit=memory_limit or memory_per_worker(n),
                 silence_logs=logging.ERROR if quiet else logging.WARNING,
                 env={"NUMBA_NUM_THREADS": str(share), "OMP_NUM_THREADS": "1",
                      "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",

@@ -240,3 +240,24 @@ def test_a_tileset_on_an_external_cluster_is_the_local_one(raster, tmp_path, clu
     assert _strip(json.loads((ext / "manifest.json").read_text())) == \
         _strip(json.loads((local / "manifest.json").read_text()))
     assert not list(ext.rglob("*.tmp"))
+
+
+def test_a_cluster_already_on_the_dashboard_port_draws_no_warning(tmp_path):
+    """Another Dask cluster (a notebook's) on :8787: our local cluster serves no dashboard
+    and its scheduler's HTTP server takes a free port, so `-q` stays quiet."""
+    tif = write_tif(tmp_path / "small.tif", terrain(130, 130, seed=5).astype(np.float32))
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen()
+    except OSError:
+        pass  # already held by some other cluster: the same situation
+    try:
+        r = subprocess.run(HM + ["tiles", str(tif), "--max-error", "1", "--tile-size", "64",
+                                 "--out-dir", str(tmp_path / "t"), "--workers", "1", "-q"],
+                           capture_output=True, text=True, timeout=WAIT)
+    finally:
+        holder.close()
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""
+    assert json.loads((tmp_path / "t" / "manifest.json").read_text())["max_error"] <= 1
