@@ -389,3 +389,14 @@ def write_file(path, data: bytes) -> None:
     with Outputs() as outs:
         outs.stage(path, data)
         outs.commit()
+
+
+def remove_stale(path, what: str) -> None:
+    """Remove the file that marks a finished run (a manifest, a tileset) before its run's
+    files are replaced; OutputError (exit 4) naming ``what`` when it cannot go."""
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+    except OSError as err:
+        raise OutputError(f"{shown(path)}: cannot remove the old {what} ({err.strerror})") from err

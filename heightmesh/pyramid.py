@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from . import lod, tiling
+from . import lod, outputs, tiling
 from .distributed import Failed, Ref, Task
 
 TILESET = "tileset.json"
@@ -450,12 +450,4 @@ def level_figures(recs: list[dict]) -> list[dict]:
 
 def remove_tileset(out_dir) -> None:
     """The old tileset.json goes before any content is replaced (like the manifest)."""
-    p = Path(out_dir) / TILESET
-    try:
-        p.unlink()
-    except FileNotFoundError:
-        pass
-    except OSError as err:
-        from .errors import OutputError
-
-        raise OutputError(f"{p}: cannot remove the old tileset ({err.strerror})") from err
+    outputs.remove_stale(Path(out_dir) / TILESET, "tileset")

@@ -8,15 +8,14 @@ The client holds the header, the plan, one small record per tile and, for
 from __future__ import annotations
 
 import json
-import os
 import time
-from dataclasses import asdict, dataclass, field as dc_field, replace
+from dataclasses import asdict, dataclass, field as dc_field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from . import tiling
+from . import outputs, tiling
 from .distributed import Engine, Failed, run_all
 from .errors import HeightmeshError, InputError, OptionError
 
@@ -461,15 +460,7 @@ def measure_tile(path, window, header, read_kw, frame, offset, plan):
 def remove_manifest(out_dir) -> None:
     """The old manifest goes before any tile is replaced: a folder without one is a run
     that has not finished."""
-    p = Path(out_dir) / MANIFEST
-    try:
-        p.unlink()
-    except FileNotFoundError:
-        pass
-    except OSError as err:
-        from .errors import OutputError
-
-        raise OutputError(f"{p}: cannot remove the old manifest ({err.strerror})") from err
+    outputs.remove_stale(Path(out_dir) / MANIFEST, "manifest")
 
 
 def sweep_temporaries(out_dir) -> None:

@@ -492,3 +492,16 @@ def test_an_output_that_is_a_device_or_a_pipe_is_refused(tmp_path, pgm):
         assert "not a regular file" in r.output
     assert fifo.exists() and not (tmp_path / "m.glb").exists()
     assert leftovers(tmp_path) == [] and leftovers("/dev") == []
+
+
+def test_a_stale_marker_goes_or_the_run_stops(tmp_path):
+    # the manifest (or tileset.json) that marks a finished run is removed before its
+    # files are replaced; one that cannot be removed stops the run with exit 4's error
+    marker = tmp_path / "manifest.json"
+    marker.write_text("{}")
+    outputs.remove_stale(marker, "manifest")
+    assert not marker.exists()
+    outputs.remove_stale(marker, "manifest")  # already gone: nothing to do
+    marker.mkdir()  # a folder in its place cannot be unlinked
+    with pytest.raises(OutputError, match="cannot remove the old manifest"):
+        outputs.remove_stale(marker, "manifest")
