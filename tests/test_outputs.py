@@ -312,7 +312,8 @@ def test_a_batch_lands_input_by_input(tmp_path, monkeypatch):
         return real(self, path, data)
 
     monkeypatch.setattr(outputs.Outputs, "stage", b_report_fails)
-    r = run_cli("mesh", a, b, "--out-dir", out, "--max-error", "2",
+    # --workers 1: the batch runs in this process, where the patch is
+    r = run_cli("mesh", a, b, "--out-dir", out, "--max-error", "2", "--workers", "1",
                 "--report", out / "{stem}.json")
     assert r.exit_code == 1, r.output
     assert (out / "b.glb").read_bytes() == OLD and (out / "b.json").read_bytes() == OLD

@@ -309,12 +309,28 @@ def test_mesh_tile_size_stops_when_the_weld_will_not_fit(holes_tif, tmp_path, mo
     assert "heightmesh tiles" in r.output and not o.exists()
 
 
-def test_a_batch_runs_one_input_per_task(tmp_path):
+@pytest.mark.parametrize("workers", [None, "1"])
+def test_a_batch_runs_one_input_per_task(tmp_path, monkeypatch, workers):
+    # by default on a local cluster of one worker per usable core (at most one per
+    # input); --workers 1 in the command's process; the same meshes either way
+    from heightmesh import distributed
+
+    started = []
+    real = distributed.engine
+
+    def engine(n, *a, **k):
+        started.append(n)
+        return real(n, *a, **k)
+
+    monkeypatch.setattr(distributed, "engine", engine)
     a = write_tif(tmp_path / "a.tif", terrain(60, 70, seed=5))
     b = write_tif(tmp_path / "b.tif", terrain(50, 40, seed=6))
     out = tmp_path / "out"
-    r = run_cli("mesh", a, b, "--out-dir", out, "--max-error", "0.5", "--workers", "2",
+    r = run_cli("mesh", a, b, "--out-dir", out, "--max-error", "0.5",
+                *(["--workers", workers] if workers else []),
                 "--report", out / "{stem}.json", code=0)
+    cores = distributed.usable_cores()
+    assert started == ([] if workers == "1" or cores == 1 else [min(2, cores)])
     assert "2 of 2 inputs meshed" in r.output
     for name, p in (("a", a), ("b", b)):
         rep = json.loads((out / f"{name}.json").read_text())

@@ -45,12 +45,13 @@ def mesh_cmd(ctx, inputs, outputs, out_dir, formats, tile_size, workers, schedul
     Outputs are all-or-nothing: every file of an input is written to a temporary
     file first and renamed into place at the end, or none is changed.
 
-    With --workers or --scheduler, several inputs run one per task on a local Dask cluster
-    or a running one; --tile-size meshes each input in tiles on the cluster.
+    Several inputs run one per task on a local Dask cluster (one worker per usable core,
+    at most one per input; --workers 1 runs them one after another in this process) or on
+    a running one (--scheduler); --tile-size meshes each input in tiles on the cluster.
     """
     from contextlib import nullcontext
 
-    from ..distributed import engine
+    from ..distributed import engine, usable_cores
     from .batch import plan_jobs, run_jobs
 
     check_cluster(workers, scheduler, memory_limit)
@@ -59,8 +60,14 @@ def mesh_cmd(ctx, inputs, outputs, out_dir, formats, tile_size, workers, schedul
     jobs = plan_jobs(inputs, outputs, out_dir, formats, report, report_png, emit_levels,
                      region=mesh_kw.get("region"))
     opts = build_options(mesh_kw)
-    # tiles always run on a cluster; a batch when asked to (--workers, --scheduler)
-    cluster = tile_size is not None or (len(jobs) > 1 and (workers or scheduler) is not None)
+    # tiles always run on a cluster; a batch too when it can run inputs side by side (a
+    # running cluster, or more than one worker: by default one per usable core, at most
+    # one per input); a batch on one worker runs here, one input after another
+    cluster = tile_size is not None
+    if len(jobs) > 1 and tile_size is None:
+        if workers is None and scheduler is None:
+            workers = min(len(jobs), usable_cores())
+        cluster = scheduler is not None or workers > 1
     with (engine(workers, scheduler, memory_limit, quiet) if cluster else nullcontext()) as eng:
         mesher = None
         if tile_size is not None:

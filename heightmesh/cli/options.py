@@ -259,7 +259,8 @@ def cluster_options(f):
     return _apply(f, [
         click.option("--workers", type=click.IntRange(min=1), default=None,
                      help="Start a local Dask cluster of K worker processes, one thread each "
-                          "[default: the usable cores]."),
+                          "[default: the usable cores; a batch: at most one per input, and "
+                          "--workers 1 runs it in this process]."),
         click.option("--scheduler", default=None, callback=_scheduler_opt,
                      help="Use the running Dask cluster at tcp://HOST:PORT instead (its "
                           "workers need the input path and, for tiles, the output folder)."),
