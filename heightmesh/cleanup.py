@@ -261,7 +261,7 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
         for q in range(k):
             nbr[q] = ring[q]
         if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, hole_mode,
-                         sx, sy, hbound, scratch, cache):
+                         sx, sy, hbound, scratch, cache, k, closed):
             removed += 1
             status[v] = 0
             if quick:

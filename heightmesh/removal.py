@@ -318,15 +318,18 @@ def _emit(choice, k, out, work):
 
 @helper
 def remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, mode, sx, sy,
-                  hbound, scratch, cache):
+                  hbound, scratch, cache, k, closed):
     """Remove v and re-triangulate its hole; returns True when done.
 
     Interior vertices always qualify; a boundary vertex only where the boundary
     runs straight through it, so the domain never changes. With bound >= 0 the
-    new triangles must all be within bound.
+    new triangles must all be within bound. ``k``, ``closed``: v's star as
+    :func:`~heightmesh.halfedge.star` left it in the scratch ring and triangles,
+    or k < 0 to walk it here.
     """
     ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs = scratch
-    k, closed = star(TI, VI, v, ring, tris)
+    if k < 0:
+        k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
         return False
     ntri_old = k if closed else k - 1
@@ -553,7 +556,7 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
         l0, l1 = _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy)
         if l0 < delta_lambda and l1 < delta_lambda:
             if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
-                             DELAUNAY, sx, sy, hbound, scratch, cache):
+                             DELAUNAY, sx, sy, hbound, scratch, cache, k, closed):
                 removed += 1
     return removed
 
@@ -576,7 +579,7 @@ def _remove_listed(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, ids, sx, s
         v = ids[i]
         if v >= 0 and VI[v, VHE] >= 0:
             ok[i] = remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, -1.0,
-                                  DELAUNAY, sx, sy, hbound, scratch, cache)
+                                  DELAUNAY, sx, sy, hbound, scratch, cache, -1, False)
     return ok
 
 
