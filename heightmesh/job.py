@@ -161,7 +161,18 @@ def _run_staged(job, outs, opts, *, normals, ascii_ply, run_check, read_kw, crs,
             result.field, result.mesh, result.errors.error,
             worst=result.summary.get("worst"), levels=result.levels,
             level_meshes=[(f"{st} L{lv}", gm) for lv, st, gm in result.level_meshes] or None,
-            title=shown(Path(job.input).name), bound=opts.max_error))
+            title=shown(Path(job.input).name), bound=opts.max_error,
+            inside_max=result.summary.get("inside", {}).get("max_error")))
+    elif job.report_png and getattr(result, "overview", None) is not None:
+        from .picture import render_overview_png
+
+        # a tiled run: drawn from the overview the tiles gathered (heightmesh.overview)
+        s = result.summary
+        outs.stage(job.report_png, render_overview_png(
+            result.overview, max_error=s["max_error"], rms_error=s["rms_error"],
+            worst=s.get("worst"), triangles=result.mesh.n_triangles, levels=result.levels,
+            title=shown(Path(job.input).name), bound=opts.max_error,
+            inside_max=s.get("inside", {}).get("max_error")))
     if job.report == "-":
         outs.stage_stdout(dumps_report(rep))
     elif job.report:

@@ -14,12 +14,17 @@ over the hillshade (the paper's Figure 14).
 
 The PNG is deterministic (no timestamp or software tag in its metadata) and written
 atomically: a temporary file in the target folder, then ``os.replace``.
+
+A tiled run never holds the raster: :func:`render_overview_png` draws the same panels
+from an :class:`Overview` the tiles gathered (every k-th sample, the per-block maximum
+error, per-block vertex counts, the edges when few enough to read, the tile borders).
 """
 from __future__ import annotations
 
 import io
 import math
 import os
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
@@ -45,7 +50,8 @@ def missing_extra() -> str | None:
     """Why no picture can be drawn here (the `picture` extra is missing), or None."""
     return _MISSING
 
-__all__ = ["render_report_png", "mesh_edges", "hillshade_rgba", "build_figure"]
+__all__ = ["render_report_png", "render_png", "render_overview_png", "Overview", "mesh_edges",
+           "hillshade_rgba", "build_figure", "overview_step", "wire_budget"]
 
 # Beyond this many samples on the longer side, the raster panels are shown reduced
 # (hillshade by stride, the error map by block maximum so no peak is lost).
@@ -206,9 +212,14 @@ def _draw_wireframe(ax, mesh, panel_px: float, colour: str = "#101018") -> int:
         return 0
     # (x, y) = (col, row)
     pts = verts[:, ::-1]
-    segs = pts[edges]
-    lw, alpha = _wire_style(len(edges), panel_px)
-    if len(edges) <= LINECOLLECTION_MAX_EDGES:
+    _draw_segments(ax, pts[edges], panel_px, colour)
+    return int(len(edges))
+
+
+def _draw_segments(ax, segs: np.ndarray, panel_px: float, colour: str = "#101018") -> None:
+    """(k, 2, 2) segments of (x, y) points, styled for their number in the panel."""
+    lw, alpha = _wire_style(len(segs), panel_px)
+    if len(segs) <= LINECOLLECTION_MAX_EDGES:
         lc = LineCollection(segs, linewidths=lw, colors=colour, alpha=alpha,
                             antialiaseds=True, capstyle="butt", joinstyle="miter", zorder=3)
         ax.add_collection(lc, autolim=False)
@@ -220,7 +231,6 @@ def _draw_wireframe(ax, mesh, panel_px: float, colour: str = "#101018") -> int:
         xy = xy.reshape(-1, 2)
         ax.add_line(Line2D(xy[:, 0], xy[:, 1], lw=lw, color=colour, alpha=alpha,
                            solid_capstyle="butt", antialiased=True, zorder=3))
-    return int(len(edges))
 
 
 def _raster_extent(shape: tuple[int, int], k: int) -> tuple[float, float, float, float]:
@@ -288,12 +298,26 @@ def _panel_terrain(ax, shade: np.ndarray, k: int, rows: int, cols: int, mesh, pa
                  f"{mesh.n_triangles:,} triangles, {n_edges:,} edges{note}", fontsize=11)
 
 
-def _panel_error(fig, ax, error: np.ndarray, k: int, rows: int, cols: int,
-                 worst: dict | None, bound: float | None) -> None:
-    shown = _block_max(error, k)
+def _error_figures(error: np.ndarray, worst: dict | None):
+    """(max, rms, any meshed, worst with its error) of a full-resolution error map."""
     fin = np.isfinite(error)
     emax = float(np.max(error[fin])) if fin.any() else float("nan")
     erms = float(np.sqrt(np.mean(error[fin] ** 2))) if fin.any() else float("nan")
+    if worst is None:
+        worst = _worst_from_error(error)
+    if worst is not None and worst.get("row") is not None and worst.get("col") is not None \
+            and "error" not in worst:
+        r, c = int(worst["row"]), int(worst["col"])
+        rows, cols = error.shape
+        worst = dict(worst, error=error[r, c] if 0 <= r < rows and 0 <= c < cols else None)
+    return emax, erms, bool(fin.any()), worst
+
+
+def _panel_error(fig, ax, shown: np.ndarray, k: int, rows: int, cols: int, emax: float,
+                 erms: float, meshed: bool, worst: dict | None, bound: float | None,
+                 inside_max: float | None = None) -> None:
+    """The error map: ``shown`` is the per-block maximum over k × k samples;
+    ``inside_max`` the largest error inside ``--region`` (the bound holds there only)."""
     vmax = emax if emax > 0 else 1.0  # False for NaN too
     cmap = colormaps["magma_r"].with_extremes(bad=(1.0, 1.0, 1.0, 0.0))
     im = ax.imshow(np.ma.masked_invalid(shown), origin="upper", cmap=cmap,
@@ -308,21 +332,22 @@ def _panel_error(fig, ax, error: np.ndarray, k: int, rows: int, cols: int,
     cb.ax.tick_params(labelsize=8)
     if bound is not None and math.isfinite(float(bound)) and float(bound) <= vmax:
         cb.ax.axhline(float(bound), color="#00a0ff", lw=2)
-    exceeded = bound is not None and fin.any() and emax > float(bound)
-    if fin.any():
+    judged = emax if inside_max is None else float(inside_max)
+    exceeded = bound is not None and meshed and judged > float(bound)
+    where = "" if inside_max is None else " inside the region"
+    if meshed:
         head = f"Vertical error: max {_fmt(emax)}, rms {_fmt(erms)}"
     else:
         head = "Vertical error: no meshed samples"
     if bound is not None:
-        head += f"\nbound {_fmt(bound)}: {'EXCEEDED' if exceeded else 'held'}   (grey: not meshed)"
+        head += (f"\nbound {_fmt(bound)}{where}: {'EXCEEDED' if exceeded else 'held'}   "
+                 "(grey: not meshed)")
     else:
         head += "\n(grey: not meshed)"
     ax.set_title(head, fontsize=11, color="#b00000" if exceeded else "black")
-    if worst is None:
-        worst = _worst_from_error(error)
     if worst is not None and worst.get("row") is not None and worst.get("col") is not None:
         r, c = float(worst["row"]), float(worst["col"])
-        val = worst.get("error", error[int(r), int(c)] if 0 <= r < rows and 0 <= c < cols else None)
+        val = worst.get("error")
         ax.plot([c], [r], marker="o", ms=16, mfc="none", mec="#00c8ff", mew=2.2, zorder=5,
                 clip_on=False)
         ax.plot([c], [r], marker="+", ms=16, mec="#00c8ff", mew=1.6, zorder=5, clip_on=False)
@@ -429,38 +454,17 @@ def _panel_strip_item(ax, shade: np.ndarray, k: int, rows: int, cols: int, label
 
 
 # --------------------------------------------------------------------------- figure
-def build_figure(field, mesh, error, *, worst=None, levels=None, level_meshes=None,
-                 title=None, bound=None) -> Figure:
-    """The report figure (not yet saved), attached to its own Agg canvas."""
-    z = np.asarray(field.z, dtype=np.float64)
-    rows, cols = z.shape
-    error = np.asarray(error, dtype=np.float64)
-    if error.shape != (rows, cols):
-        raise ValueError(f"error map shape {error.shape} differs from the field's {(rows, cols)}")
-    valid = np.asarray(getattr(field, "valid", np.isfinite(z)), dtype=bool)
-    strip = [(str(lbl), m) for lbl, m in (level_meshes or [])]
-    strip_rows = int(math.ceil(len(strip) / STRIP_PER_ROW)) if strip else 0
-
-    main_h = MAIN_HEIGHT_WITH_STRIP_IN if strip else MAIN_HEIGHT_IN
+def _layout(strip_n: int):
+    """(figure, main height, total height, rows of the strip) for a strip of strip_n panels."""
+    strip_rows = int(math.ceil(strip_n / STRIP_PER_ROW)) if strip_n else 0
+    main_h = MAIN_HEIGHT_WITH_STRIP_IN if strip_n else MAIN_HEIGHT_IN
     height = main_h + STRIP_ROW_HEIGHT_IN * strip_rows
     fig = Figure(figsize=(FIG_WIDTH_IN, height), dpi=DPI, facecolor="white")
     FigureCanvasAgg(fig)
+    return fig, main_h, height, strip_rows
 
-    k = _display_factor((rows, cols))
-    cs = float(getattr(field, "cell_size", 1.0) or 1.0)
-    shade = hillshade_rgba(z[::k, ::k], valid[::k, ::k], cs * k)
 
-    # heading
-    name = title or (os.path.basename(str(getattr(field, "path", "") or "")) or "height field")
-    fin = np.isfinite(error)
-    emax = float(np.max(error[fin])) if fin.any() else float("nan")
-    stats = (f"{rows}×{cols} samples   ·   {mesh.n_vertices:,} vertices   ·   "
-             f"{mesh.n_triangles:,} triangles   ·   max error {_fmt(emax)}")
-    if bound is not None:
-        stats += f" (bound {_fmt(bound)})"
-    if k > 1:
-        stats += f"   ·   rasters shown reduced {k}:1 (error map by block maximum)"
-
+def _main_axes(fig, name: str, stats: str, main_h: float, height: float):
     main_frac = main_h / height
     top = 1.0 - 0.95 / height  # room for the two heading lines
     fig.text(0.5, 1.0 - 0.25 / height, name, ha="center", va="top", fontsize=15, weight="bold")
@@ -469,16 +473,49 @@ def build_figure(field, mesh, error, *, worst=None, levels=None, level_meshes=No
     main_bottom = 1.0 - main_frac + 1.25 / height
     gs = fig.add_gridspec(1, 3, left=0.045, right=0.97, top=top - 0.45 / height,
                           bottom=main_bottom, wspace=0.45, width_ratios=[1.0, 1.0, 1.05])
-    ax_t = fig.add_subplot(gs[0, 0])
-    ax_e = fig.add_subplot(gs[0, 1])
-    ax_l = fig.add_subplot(gs[0, 2])
+    return fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[0, 1]), fig.add_subplot(gs[0, 2])
+
+
+def _stats_line(rows, cols, n_vertices, n_triangles, emax, bound, k, more="") -> str:
+    stats = (f"{rows}×{cols} samples   ·   {n_vertices:,} vertices   ·   "
+             f"{n_triangles:,} triangles   ·   max error {_fmt(emax)}")
+    if bound is not None:
+        stats += f" (bound {_fmt(bound)})"
+    stats += more
+    if k > 1:
+        stats += f"   ·   rasters shown reduced {k}:1 (error map by block maximum)"
+    return stats
+
+
+def build_figure(field, mesh, error, *, worst=None, levels=None, level_meshes=None,
+                 title=None, bound=None, inside_max=None) -> Figure:
+    """The report figure (not yet saved), attached to its own Agg canvas."""
+    z = np.asarray(field.z, dtype=np.float64)
+    rows, cols = z.shape
+    error = np.asarray(error, dtype=np.float64)
+    if error.shape != (rows, cols):
+        raise ValueError(f"error map shape {error.shape} differs from the field's {(rows, cols)}")
+    valid = np.asarray(getattr(field, "valid", np.isfinite(z)), dtype=bool)
+    strip = [(str(lbl), m) for lbl, m in (level_meshes or [])]
+    fig, main_h, height, strip_rows = _layout(len(strip))
+
+    k = _display_factor((rows, cols))
+    cs = float(getattr(field, "cell_size", 1.0) or 1.0)
+    shade = hillshade_rgba(z[::k, ::k], valid[::k, ::k], cs * k)
+
+    name = title or (os.path.basename(str(getattr(field, "path", "") or "")) or "height field")
+    emax, erms, meshed, worst = _error_figures(error, worst)
+    stats = _stats_line(rows, cols, mesh.n_vertices, mesh.n_triangles, emax, bound, k)
+    ax_t, ax_e, ax_l = _main_axes(fig, name, stats, main_h, height)
     panel_px = FIG_WIDTH_IN * DPI * 0.28
     _panel_terrain(ax_t, shade, k, rows, cols, mesh, panel_px)
-    _panel_error(fig, ax_e, error, k, rows, cols, worst, bound)
+    _panel_error(fig, ax_e, _block_max(error, k), k, rows, cols, emax, erms, meshed, worst, bound,
+                 inside_max)
     # the chart as tall as the raster panels beside it
     _panel_levels(ax_l, levels, bound, box_aspect=min(1.2, max(0.6, rows / max(cols, 1))))
 
     if strip:
+        main_frac = main_h / height
         strip_top = 1.0 - main_frac - 0.75 / height
         ncols = min(len(strip), STRIP_PER_ROW)
         half = 0.47 * ncols / STRIP_PER_ROW  # centred, each panel as wide as in a full row
@@ -493,8 +530,143 @@ def build_figure(field, mesh, error, *, worst=None, levels=None, level_meshes=No
     return fig
 
 
+# --------------------------------------------------------------------------- overview
+#: The longest side of a tiled run's overview, in samples. A raster panel is about 450
+#: pixels wide (16 in at 100 dpi, a little over a quarter each), so 1024 samples are still
+#: more than two a pixel; at 2048 the picture alone took 610 MiB more (measured, a 2048²
+#: render) against 190 MiB at 1024, and a `tiles` client stays within 500 MB.
+OVERVIEW_LIMIT = 1024
+
+#: Edges up to which a wireframe reads as lines in a main panel: the untiled picture's
+#: own limit beyond which its wireframe is "denser than the display: a tint" (0.8 lines
+#: a pixel).
+WIRE_TINT_DENSITY = 0.8
+PANEL_PX = FIG_WIDTH_IN * DPI * 0.28
+TILE_BORDER_COLOUR = "#e8308c"
+
+
+def overview_step(shape) -> int:
+    """k: the overview takes every k-th sample, at most :data:`OVERVIEW_LIMIT` a side."""
+    return max(1, int(math.ceil(max(int(shape[0]), int(shape[1])) / OVERVIEW_LIMIT)))
+
+
+def wire_budget() -> int:
+    """The most edges drawn as a wireframe (density :data:`WIRE_TINT_DENSITY`)."""
+    return int(3.0 * (WIRE_TINT_DENSITY * PANEL_PX) ** 2)
+
+
+@dataclass
+class Overview:
+    """A raster and its mesh as a tiled run's picture sees them, never at full resolution.
+
+    shape : the raster's (rows, cols);  step : k
+    z, valid : (⌈rows/k⌉, ⌈cols/k⌉) the samples (i·k, j·k) (heights as the mesh carries them)
+    error : the same shape, the largest |error| over the k × k samples of each block (NaN
+        where none is meshed): the full-resolution map's block maximum, so no peak is lost
+    vertices : vertices of the welded mesh in each block (each vertex once)
+    edges : (n, 4) int64 rows of (row0, col0, row1, col1), every edge of the welded mesh
+        once, or None when there are too many to read as lines (:func:`wire_budget`)
+    border_rows, border_cols : the shared tile borders (sample lines)
+    """
+
+    shape: tuple
+    step: int
+    z: np.ndarray
+    valid: np.ndarray
+    error: np.ndarray
+    vertices: np.ndarray
+    edges: np.ndarray | None
+    cell_size: float = 1.0
+    tile_size: int = 0
+    tile_grid: tuple = (1, 1)
+    border_rows: tuple = ()
+    border_cols: tuple = ()
+
+
+def _density_tint(ov: Overview, colour: str = "#101018") -> np.ndarray:
+    """RGBA: the wireframe's colour, its opacity the square root of the vertex density
+    (vertices per sample of the block): the tint a too-dense wireframe leaves, whose
+    ink per area goes as the edges' length per area, the square root of the density."""
+    k = ov.step
+    rows, cols = ov.shape
+    nI, nJ = ov.vertices.shape
+    hr = np.minimum(k, rows - np.arange(nI) * k)
+    hc = np.minimum(k, cols - np.arange(nJ) * k)
+    per = ov.vertices / np.maximum(1, np.outer(hr, hc))
+    rgba = np.zeros((nI, nJ, 4))
+    rgba[..., :3] = np.array([int(colour[i:i + 2], 16) / 255.0 for i in (1, 3, 5)])
+    rgba[..., 3] = 0.9 * np.sqrt(np.clip(per, 0.0, 1.0))
+    return rgba
+
+
+def _panel_terrain_overview(ax, shade: np.ndarray, ov: Overview, triangles: int,
+                            panel_px: float) -> None:
+    k = ov.step
+    rows, cols = ov.shape
+    ax.imshow(shade, origin="upper", extent=_raster_extent(shade.shape[:2], k),
+              interpolation="nearest" if k == 1 and max(rows, cols) < 400 else "antialiased",
+              zorder=1)
+    ny, nx = ov.tile_grid
+    tiles = f"{ny}×{nx} tiles of {ov.tile_size}"
+    if ov.edges is not None:
+        segs = ov.edges.reshape(-1, 2, 2)[:, :, ::-1].astype(np.float64)  # (x, y) = (col, row)
+        if len(segs):
+            _draw_segments(ax, segs, panel_px)
+        head = "Terrain (hillshade), mesh wireframe, tile borders"
+        sub = f"{triangles:,} triangles, {len(segs):,} edges, {tiles}"
+    else:
+        ax.imshow(_density_tint(ov), origin="upper", extent=_raster_extent(ov.vertices.shape, k),
+                  interpolation="antialiased", zorder=2)
+        head = "Terrain (hillshade), vertex density, tile borders"
+        sub = (f"{triangles:,} triangles, {tiles}\n(wireframe denser than the display; "
+               "darker = more vertices)")
+    segs = [((-0.5, r), (cols - 0.5, r)) for r in ov.border_rows]
+    segs += [((c, -0.5), (c, rows - 0.5)) for c in ov.border_cols]
+    if segs:
+        ax.add_collection(LineCollection(segs, linewidths=0.8, colors=TILE_BORDER_COLOUR,
+                                         alpha=0.9, zorder=4), autolim=False)
+    _setup_pixel_axes(ax, rows, cols)
+    ax.set_title(f"{head}\n{sub}", fontsize=11 if ov.edges is not None else 10)
+
+
+def build_overview_figure(ov: Overview, *, max_error, rms_error, worst, triangles: int,
+                          levels=None, title=None, bound=None, inside_max=None) -> Figure:
+    """The report figure of a tiled run from its :class:`Overview`: the same three panels
+    (no level strip: the level meshes are per tile); the heading's and the error map's
+    max and rms error are the run's exact figures (``max_error``, ``rms_error``, ``worst``
+    {row, col, error} in samples of the raster)."""
+    rows, cols = ov.shape
+    k = ov.step
+    fig, main_h, height, _ = _layout(0)
+    shade = hillshade_rgba(ov.z, ov.valid, float(ov.cell_size or 1.0) * k)
+    meshed = max_error is not None and bool(np.isfinite(ov.error).any())
+    emax = float(max_error) if meshed else float("nan")
+    erms = float(rms_error) if meshed else float("nan")
+    stats = _stats_line(rows, cols, int(ov.vertices.sum()), int(triangles), emax, bound, k,
+                        more=f"   ·   {ov.tile_grid[0]}×{ov.tile_grid[1]} tiles")
+    ax_t, ax_e, ax_l = _main_axes(fig, title or "height field", stats, main_h, height)
+    _panel_terrain_overview(ax_t, shade, ov, int(triangles), PANEL_PX)
+    _panel_error(fig, ax_e, ov.error, k, rows, cols, emax, erms, meshed,
+                 worst if meshed else None, bound, inside_max)
+    _panel_levels(ax_l, levels, bound, box_aspect=min(1.2, max(0.6, rows / max(cols, 1))))
+    return fig
+
+
+def render_overview_png(ov: Overview, **kw) -> bytes:
+    """The tiled run's picture as PNG bytes (the arguments of :func:`build_overview_figure`)."""
+    if _MISSING:
+        raise OptionError(_MISSING)
+    return _png(build_overview_figure(ov, **kw))
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, facecolor="white", metadata={"Software": None})
+    return buf.getvalue()
+
+
 def render_report_png(path, field, mesh, error, *, worst=None, levels=None, level_meshes=None,
-                      title=None, bound=None) -> None:
+                      title=None, bound=None, inside_max=None) -> None:
     """Draw the report picture and write it to ``path`` as PNG, atomically.
 
     path : str or os.PathLike
@@ -505,20 +677,19 @@ def render_report_png(path, field, mesh, error, *, worst=None, levels=None, leve
     level_meshes : optional [(label, GridMesh), ...] for the strip of level meshes
     title : the input name shown in the heading (default the field's file name)
     bound : the ``--max-error`` bound, shown on the error map and the chart
+    inside_max : with ``--region``, the largest error inside it (where the bound holds)
 
     OSError while writing becomes :class:`OutputError`; nothing partial is left.
     """
     from .writers import atomic_write_bytes
 
     atomic_write_bytes(path, render_png(field, mesh, error, worst=worst, levels=levels,
-                                        level_meshes=level_meshes, title=title, bound=bound))
+                                        level_meshes=level_meshes, title=title, bound=bound,
+                                        inside_max=inside_max))
 
 
 def render_png(field, mesh, error, **kw) -> bytes:
     """The report picture as PNG bytes (the arguments of :func:`render_report_png`)."""
     if _MISSING:
         raise OptionError(_MISSING)
-    buf = io.BytesIO()
-    build_figure(field, mesh, error, **kw).savefig(buf, format="png", dpi=DPI, facecolor="white",
-                                                   metadata={"Software": None})
-    return buf.getvalue()
+    return _png(build_figure(field, mesh, error, **kw))

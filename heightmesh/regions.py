@@ -85,18 +85,30 @@ def _polygons(label: str, obj, out: list, depth: int = 0, seen=None) -> None:
 
 
 def _geojson_region(path, label: str, data: bytes, field: HeightField) -> np.ndarray:
+    from rasterio.features import rasterize
+
+    shapes = _geojson_shapes(label, data, field.crs, field.transform, field.path)
+    try:
+        mask = rasterize(shapes, out_shape=field.shape, transform=field.transform, fill=0,
+                         default_value=1, dtype="uint8", all_touched=False)
+    except Exception as e:
+        raise _err(label, f"cannot rasterize the region: {_gdal_cause(e)}")
+    return mask.astype(bool)
+
+
+def _geojson_shapes(label: str, data: bytes, crs, transform, input_name) -> list:
+    """The GeoJSON's polygons in the input's CRS, as (geometry, 1) pairs to rasterise."""
     import pyproj
     import shapely
-    from rasterio.features import rasterize
 
     try:
         obj = json.loads(data.decode("utf-8-sig"), parse_int=_number)
     except (UnicodeDecodeError, ValueError, RecursionError) as e:
         raise _err(label, f"not valid GeoJSON: {type(e).__name__}: {e}")
-    if field.transform is None or not field.crs:
+    if transform is None or not crs:
         raise _err(label, f"a GeoJSON region (longitude/latitude) needs an input with a CRS and "
-                          f"a geotransform; {field.path or 'the input'} has "
-                          f"{'no CRS' if field.transform is not None else 'no georeferencing'}"
+                          f"a geotransform; {input_name or 'the input'} has "
+                          f"{'no CRS' if transform is not None else 'no georeferencing'}"
                           " (use a mask raster on the input's grid instead)")
     src_crs = "OGC:CRS84"
     geographic = True
@@ -122,7 +134,7 @@ def _geojson_region(path, label: str, data: bytes, field: HeightField) -> np.nda
                           f"(RFC 7946), found ({xy[0, 0]:g}, {xy[0, 1]:g}); projected coordinates "
                           "need a mask raster instead")
     try:
-        tr = pyproj.Transformer.from_crs(src_crs, pyproj.CRS.from_wkt(field.crs), always_xy=True)
+        tr = pyproj.Transformer.from_crs(src_crs, pyproj.CRS.from_wkt(crs), always_xy=True)
     except Exception as e:
         raise _err(label, f"cannot transform GeoJSON coordinates to the input's CRS: {e}")
 
@@ -146,12 +158,7 @@ def _geojson_region(path, label: str, data: bytes, field: HeightField) -> np.nda
             shapes.append((g, 1))
     if not shapes:
         raise _err(label, "bad GeoJSON: every polygon is empty")
-    try:
-        mask = rasterize(shapes, out_shape=field.shape, transform=field.transform, fill=0,
-                         default_value=1, dtype="uint8", all_touched=False)
-    except Exception as e:
-        raise _err(label, f"cannot rasterize the region: {_gdal_cause(e)}")
-    return mask.astype(bool)
+    return shapes
 
 
 def _number(text: str):
@@ -222,3 +229,115 @@ def _read_region(path, label: str, field: HeightField) -> np.ndarray:
     if len(data) > MAX_REGION_BYTES:  # it grew meanwhile
         raise _err(label, f"GeoJSON region too large: over {MAX_REGION_BYTES >> 20} MiB")
     return _geojson_region(path, label, data, field)
+
+
+# --------------------------------------------------------------------------- tiled work
+
+class TiledRegion:
+    """``--region`` in tiled work: the inside test of any window of the input's grid.
+
+    A sample's answer does not depend on the window that asks, so two tiles agree on
+    every sample they share (their border) and the tiles' answers together are one mask
+    of the whole grid, never held in one place. A GeoJSON region is kept as its
+    polygons in the raster's pixel space (``~transform``: sample (r, c) has its pixel
+    centre at (c + ½, r + ½), exact in floating point wherever the window starts), and a
+    sample is inside when its centre is inside a polygon (shapely's ``contains_xy``; a
+    centre exactly on an outline is outside; untiled, GDAL's rasterisation has the same
+    rule up to such centres). A mask raster is read window by window (nonzero valid
+    samples are inside). Small to send: the polygons or the mask's path.
+    """
+
+    def __init__(self, path: str, kind: str, shape, wkb: bytes | None = None):
+        self.path, self.kind, self.shape, self.wkb = str(path), kind, tuple(shape), wkb
+        self._geom = None
+
+    def __getstate__(self):
+        return {"path": self.path, "kind": self.kind, "shape": self.shape, "wkb": self.wkb}
+
+    def __setstate__(self, state):
+        self.__init__(state["path"], state["kind"], state["shape"], state["wkb"])
+
+    def mask(self, window) -> np.ndarray:
+        """(rows, cols) bool for ``window`` = (row0, col0, rows, cols) of the input's grid."""
+        r0, c0, nr, nc = (int(v) for v in window)
+        if self.kind == "mask":
+            return _mask_window(self.path, _label(self.path), (r0, c0, nr, nc))
+        import shapely
+
+        if self._geom is None:
+            self._geom = shapely.from_wkb(self.wkb)
+            shapely.prepare(self._geom)
+        out = np.zeros((nr, nc), dtype=bool)
+        x0, y0, x1, y1 = shapely.bounds(self._geom)
+        # only the rows and columns whose centres can fall inside the polygons' box
+        a = max(0, int(np.floor(y0 - 0.5)) - r0)
+        b = min(nr, int(np.ceil(y1 - 0.5)) - r0 + 1)
+        c = max(0, int(np.floor(x0 - 0.5)) - c0)
+        d = min(nc, int(np.ceil(x1 - 0.5)) - c0 + 1)
+        if a >= b or c >= d:
+            return out
+        rr, cc = np.mgrid[r0 + a:r0 + b, c0 + c:c0 + d]
+        out[a:b, c:d] = shapely.contains_xy(self._geom, cc + 0.5, rr + 0.5)
+        return out
+
+
+def tiled_region(path, header) -> TiledRegion:
+    """``--region FILE`` for a raster described by its header (``readers.read_header``):
+    the GeoJSON parsed and projected once here, or the mask raster's grid checked."""
+    label = _label(path)
+    _open_checks(path, label)
+    with open(path, "rb") as f:
+        head = f.read(64)
+    is_json = Path(path).suffix.lower() in (".json", ".geojson") or \
+        head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"{")
+    if not is_json:
+        shape = _mask_shape(path, label)
+        if tuple(shape) != tuple(header.shape):
+            raise _err(label, f"mask raster is {shape[0]}×{shape[1]}; expected the input's "
+                              f"grid {header.shape[0]}×{header.shape[1]}")
+        return TiledRegion(path, "mask", header.shape)
+    import shapely
+
+    size = os.path.getsize(path)
+    if size > MAX_REGION_BYTES:
+        raise _err(label, f"GeoJSON region too large: {size:,} bytes (the cap is "
+                          f"{MAX_REGION_BYTES >> 20} MiB and {MAX_REGION_VERTICES:,} positions); "
+                          "simplify the outline")
+    with open(path, "rb") as f:
+        data = f.read(MAX_REGION_BYTES + 1)
+    if len(data) > MAX_REGION_BYTES:
+        raise _err(label, f"GeoJSON region too large: over {MAX_REGION_BYTES >> 20} MiB")
+    shapes = _geojson_shapes(label, data, header.crs, header.transform, header.path)
+    inv = ~header.transform
+
+    def to_pixels(xy):
+        x, y = xy[:, 0], xy[:, 1]
+        return np.column_stack([inv.a * x + inv.b * y + inv.c, inv.d * x + inv.e * y + inv.f])
+
+    geom = shapely.union_all([shapely.transform(g, to_pixels) for g, _ in shapes])
+    return TiledRegion(path, "geojson", header.shape, shapely.to_wkb(geom))
+
+
+def _mask_shape(path, label: str):
+    if _looks_pgm(path):
+        _, info = _read_pgm_file(path, label, None, header_only=True)
+        return tuple(info["shape"])
+    res = _raster_read(path, label, band=None, encoding=None, max_bytes=None, for_mask=True,
+                       header_only=True)
+    return tuple(res["shape"])
+
+
+def _mask_window(path, label: str, window) -> np.ndarray:
+    """The inside samples of one window of a mask raster (:func:`_mask_region`'s rule)."""
+    if _looks_pgm(path):
+        arr, _ = _read_pgm_file(path, label, None, window=window)
+        valid = np.ones(arr.shape, dtype=bool)
+    else:
+        res = _raster_read(path, label, band=None, encoding=None, max_bytes=None,
+                           for_mask=True, window=window)
+        arr, valid = res["raw"], res["valid"]
+    with np.errstate(invalid="ignore"):
+        inside = (arr != 0) & valid
+    if arr.dtype.kind == "f":
+        inside &= ~np.isnan(arr)
+    return np.ascontiguousarray(inside)

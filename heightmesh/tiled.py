@@ -66,6 +66,7 @@ class Prepared:
     read_kw: dict
     seconds: float
     warnings: list = dc_field(default_factory=list)
+    region: Any = None  # regions.TiledRegion with --region
 
     @property
     def suggested(self) -> dict:
@@ -93,8 +94,8 @@ def _json_num(x):
 
 
 def _window_stats_task(args):
-    path, window, read_kw, shape = args
-    return tiling.window_stats(path, window, read_kw, shape)
+    path, window, read_kw, shape, *region = args
+    return tiling.window_stats(path, window, read_kw, shape, region[0] if region else None)
 
 
 def check_tiled_options(opts, size: int) -> None:
@@ -112,8 +113,10 @@ def check_tiled_options(opts, size: int) -> None:
         raise OptionError(f"--tile-size must be at least 2 cells, got {size}")
 
 
-def prepare(path, size: int, opts, read_kw: dict, crs, eng: Engine, quiet: bool) -> Prepared:
-    """Header, plan, the windowed statistics pass and the resolved options."""
+def prepare(path, size: int, opts, read_kw: dict, crs, eng: Engine, quiet: bool,
+            region=None) -> Prepared:
+    """Header, plan, the windowed statistics pass and the resolved options; ``region``
+    (the ``--region`` file) is read here once and counted in the statistics pass."""
     from .coords import output_frame
     from .pipeline import DELTA_D_PER_BOUND, MeshOptions
     from .readers import read_header
@@ -134,10 +137,16 @@ def prepare(path, size: int, opts, read_kw: dict, crs, eng: Engine, quiet: bool)
         frame = output_frame(header, crs=crs)
     except ValueError as err:
         raise (OptionError if crs is not None else InputError)(f"{path}: {err}") from err
+    spec = None
+    if region:
+        from .regions import tiled_region
+
+        spec = tiled_region(region, header)
     plan = tiling.TilePlan((rows, cols), int(size))
     tiles = plan.tiles()
     windows = [plan.owned(*t) for t in tiles]
-    parts = run_all(eng, _window_stats_task, [(path, w, read_kw, (rows, cols)) for w in windows],
+    parts = run_all(eng, _window_stats_task,
+                    [(path, w, read_kw, (rows, cols), spec) for w in windows],
                     [_label(path, t, w, "window") for t, w in zip(tiles, windows)],
                     what="statistics", quiet=True)
     for p in parts:
@@ -146,6 +155,11 @@ def prepare(path, size: int, opts, read_kw: dict, crs, eng: Engine, quiet: bool)
     stats = tiling.global_stats(parts)
     if stats["valid_samples"] == 0:
         raise InputError(f"{path}: no valid cell: no valid sample in {rows * cols} samples")
+    if spec is not None and not sum(p["inside"] for p in parts):
+        from .readers import _label as _named
+
+        raise InputError(f"{_named(region)}: region covers no sample of {path} "
+                         f"({rows}×{cols}); expected at least one inside")
     M = tiling.tile_levels(size, header.shape, opts.levels)
     used = MeshOptions(**asdict(opts))
     used.levels = M
@@ -156,15 +170,40 @@ def prepare(path, size: int, opts, read_kw: dict, crs, eng: Engine, quiet: bool)
     warnings = sorted({w for p in parts for w in p["warnings"]}) + list(header.warnings)
     return Prepared(path=path, header=header, plan=plan, stats=stats, options=used,
                     frame=frame, crs=crs, read_kw=dict(read_kw),
-                    seconds=time.perf_counter() - t0, warnings=warnings)
+                    seconds=time.perf_counter() - t0, warnings=warnings, region=spec)
 
 
-def tile_jobs(prep: Prepared, *, run_check=False, write=None, keep_mesh=True):
-    return [tiling.TileJob(path=prep.path, index=t, window=prep.plan.window(*t),
-                           plan=prep.plan, read_kw=prep.read_kw, options=prep.options,
-                           offset=prep.stats["offset"], suggested=prep.suggested,
-                           run_check=run_check, write=write, keep_mesh=keep_mesh)
-            for t in prep.plan.tiles()]
+def tile_jobs(prep: Prepared, *, run_check=False, write=None, keep_mesh=True, picture=False):
+    """One job per tile; ``picture``: each also sends its share of the overview."""
+    step = budget = 0
+    if picture:
+        from .picture import overview_step, wire_budget
+
+        step, budget = overview_step(prep.header.shape), wire_budget()
+    out = []
+    for t in prep.plan.tiles():
+        w = prep.plan.window(*t)
+        quota = 0
+        if picture:
+            from .overview import edge_quota
+
+            quota = edge_quota(w, prep.header.shape, budget)
+        out.append(tiling.TileJob(path=prep.path, index=t, window=w,
+                                  plan=prep.plan, read_kw=prep.read_kw, options=prep.options,
+                                  offset=prep.stats["offset"], suggested=prep.suggested,
+                                  run_check=run_check, write=write, keep_mesh=keep_mesh,
+                                  region=prep.region, overview=step, edge_quota=quota))
+    return out
+
+
+def gather_overview(prep: Prepared, results):
+    """The run's picture overview from the tiles' parts (each taken out of its result)."""
+    from .overview import combine
+    from .picture import overview_step
+
+    parts = [r.pop("overview") for r in results]
+    return combine(parts, prep.header.shape, overview_step(prep.header.shape),
+                   cell_size=prep.header.cell_size, plan=prep.plan)
 
 
 def tile_task(job: tiling.TileJob) -> dict:
@@ -209,6 +248,7 @@ class TiledResult:
     level_meshes: list = dc_field(default_factory=list)
     field: Any = None
     original: Any = None
+    overview: Any = None  # picture.Overview, with --report-png
 
 
 class TiledMesher:
@@ -223,10 +263,9 @@ class TiledMesher:
         from .readers import available_memory
         from .writers import PlacedMesh
 
-        if region:
-            raise OptionError("--region cannot be used with tiles yet")
-        prep = prepare(job.input, self.size, opts, read_kw, crs, self.eng, self.quiet)
-        jobs = tile_jobs(prep, run_check=run_check)
+        prep = prepare(job.input, self.size, opts, read_kw, crs, self.eng, self.quiet,
+                       region=region)
+        jobs = tile_jobs(prep, run_check=run_check, picture=bool(job.report_png))
         labels = [_label(job.input, j.index, j.window) for j in jobs]
         t0 = time.perf_counter()
         seen = {"tri": 0, "valid": 0, "n": 0}
@@ -253,6 +292,7 @@ class TiledMesher:
         results = run_all(self.eng, tile_task, jobs, labels, what="tiles", quiet=self.quiet,
                           on_result=on_result)
         t_mesh = time.perf_counter() - t0
+        overview = gather_overview(prep, results) if job.report_png else None
         gm, heights = tiling.weld(results, prep.header.shape)
         if gm.n_triangles == 0:
             raise InputError(f"{job.input}: no valid cell: no 2×2 block of valid samples")
@@ -274,7 +314,8 @@ class TiledMesher:
         result = TiledResult(
             mesh=gm, summary=summary, levels=tiling.summed_levels(results),
             options=prep.options, warnings=warnings, raster=prep.raster_summary(),
-            seconds={"read": prep.seconds, "analyse": 0.0, "mesh": t_mesh}, heights=heights)
+            seconds={"read": prep.seconds, "analyse": 0.0, "mesh": t_mesh}, heights=heights,
+            overview=overview)
         extra = {"tiles": [tile_entry(r) for r in results],
                  "tile_size": self.size, "tile_grid": list(prep.plan.grid)}
         from .job import Made
@@ -335,7 +376,11 @@ class TileWrite:
         bounds = [float(x.min()), float(y.min()), float(x.max()), float(y.max())]
         info = {"hash": h, "tile": list(job.index), "window": list(job.window),
                 "triangles": int(len(faces)), "max_error": float(base["max_error"]),
-                "bounds": bounds}
+                "bounds": bounds,
+                # the tile's stages, so a resumed run reports them too (less the seconds:
+                # the file's bytes must not change run to run)
+                "levels": [{k: v for k, v in e.items() if k != "seconds"}
+                           for e in base.get("levels", [])]}
         extras = {"heightmesh_tile": info}
         nrm = vertex_normals(pos, f) if self.normals else None
         folder = Path(self.out_dir) / str(job.index[0])
@@ -369,13 +414,17 @@ class TileWrite:
                 return None
         t0 = time.perf_counter()
         m = measure_tile(Path(self.out_dir) / self.paths(job.index)[0], job.window,
-                         self.header, job.read_kw, self._frame(), job.offset, job.plan)
+                         self.header, job.read_kw, self._frame(), job.offset, job.plan,
+                         overview=job.overview, edge_quota=job.edge_quota, region=job.region)
         if m is None:
             return None
         info = infos[0]
-        return {"index": list(job.index), "window": list(job.window),
+        more = {"overview": m["overview"]} if job.overview else {}
+        return {**more, "index": list(job.index), "window": list(job.window),
                 "triangles": int(info["triangles"]), "vertices": m["vertices"],
-                "max_error": float(info["max_error"]), "levels": [], "stats": m["stats"],
+                "max_error": float(info["max_error"]),
+                "levels": [dict(e, seconds=0.0) for e in info.get("levels", [])],
+                "stats": m["stats"],
                 "faults": [], "warnings": [], "files": self.paths(job.index),
                 "bounds": info["bounds"], "hash": h, "kept": True, "content": content,
                 "seconds": {"total": time.perf_counter() - t0}}
@@ -439,10 +488,12 @@ class WindowFrame:
         return self.frame.describe()
 
 
-def measure_tile(path, window, header, read_kw, frame, offset, plan):
+def measure_tile(path, window, header, read_kw, frame, offset, plan, *, overview=0,
+                 edge_quota=0, region=None):
     """One tile file against its window of the raster, exactly as ``mesh`` measured it
-    (the same frame and re-centring): {"summary", "stats", "vertices", "eval"} or None
-    when its vertices are not the window's samples."""
+    (the same frame and re-centring): {"summary", "stats", "vertices", "eval"} (and its
+    share of the picture's overview of step ``overview``) or None when its vertices are
+    not the window's samples."""
     from .evaluation import sample_errors
     from .measure import eval_summary, load_mesh, measure
     from .pipeline import _shifted
@@ -454,8 +505,18 @@ def measure_tile(path, window, header, read_kw, frame, offset, plan):
     if not m.exact:
         return None
     emap = sample_errors(m.plot_mesh, _shifted(field, -offset))
-    return {"stats": tiling._frame_stats(emap, window, plan), "vertices": len(m.plot_mesh.vertices),
-            "eval": eval_summary(m, field, loaded, dem=header.path)}
+    inside = region.mask(window) if region is not None else None
+    out = {"stats": tiling._frame_stats(emap, window, plan, inside, m.plot_mesh),
+           "vertices": len(m.plot_mesh.vertices),
+           "eval": eval_summary(m, field, loaded, dem=header.path)}
+    if overview:
+        from .overview import tile_part, work_heights
+
+        ty, tx = (int(v) // plan.size for v in window[:2])
+        out["overview"] = tile_part(work_heights(field.z, offset), field.valid, emap.error,
+                                    window, plan.owned(ty, tx), overview,
+                                    m.plot_mesh.vertices, m.plot_mesh.faces, edge_quota)
+    return out
 
 
 def remove_manifest(out_dir) -> None:
@@ -500,7 +561,9 @@ def recipe(prep: Prepared, formats, normals, ascii_ply) -> dict:
               "z_scale": prep.read_kw.get("z_scale"), "cell_size": prep.read_kw.get("cell_size"),
               "tile": prep.read_kw.get("tile"),
               "crs": prep.crs, "format": list(formats), "normals": bool(normals),
-              "ascii": bool(ascii_ply)}
+              "ascii": bool(ascii_ply),
+              "region": (tiling.input_identity(prep.region.path) if prep.region is not None
+                         else None)}
     for k in ("effort",):
         if hasattr(o, k):
             params[k] = getattr(o, k)
@@ -509,18 +572,23 @@ def recipe(prep: Prepared, formats, normals, ascii_ply) -> dict:
 
 
 def run_tiles(path, out_dir, size, formats, opts, *, read_kw, crs, eng: Engine, resume,
-              normals, ascii_ply, run_check, quiet, report=None, tileset=None) -> dict:
+              normals, ascii_ply, run_check, quiet, report=None, tileset=None,
+              picture=False, region=None) -> dict:
     """``heightmesh tiles``: every tile file, then the manifest (last, atomically).
     Returns {"manifest", "failed": [Failed...], "report"}; no manifest when a tile failed.
 
     ``tileset`` (:class:`heightmesh.pyramid.TilesetOptions`): also the 3D Tiles pyramid,
     its content beside the tiles and ``tileset.json`` after every content file, before
-    the manifest (:mod:`heightmesh.pyramid`)."""
+    the manifest (:mod:`heightmesh.pyramid`). ``picture``: the result's ``overview`` is
+    the run's :class:`heightmesh.picture.Overview` (``--report-png``)."""
     from . import __version__
     from .outputs import write_file
 
     t0 = time.perf_counter()
-    prep = prepare(path, size, opts, read_kw, crs, eng, quiet)
+    if region and tileset is not None:
+        raise OptionError("--region cannot be used with --tileset: the coarse levels are "
+                          "meshed and measured at every sample")
+    prep = prepare(path, size, opts, read_kw, crs, eng, quiet, region=region)
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -541,7 +609,7 @@ def run_tiles(path, out_dir, size, formats, opts, *, read_kw, crs, eng: Engine, 
     writer = TileWrite(out_dir=str(out), formats=list(formats), header=prep.header, crs=crs,
                        normals=normals, ascii_ply=ascii_ply, recipe=rec, resume=resume,
                        content=pyr.leaf if pyr is not None else None)
-    jobs = tile_jobs(prep, run_check=run_check, write=writer, keep_mesh=False)
+    jobs = tile_jobs(prep, run_check=run_check, write=writer, keep_mesh=False, picture=picture)
     labels = [_label(path, j.index, j.window) for j in jobs]
     t1 = time.perf_counter()
     coarse: list = []
@@ -565,6 +633,7 @@ def run_tiles(path, out_dir, size, formats, opts, *, read_kw, crs, eng: Engine, 
         return {"manifest": None, "failed": failed, "faults": faults, "prep": prep,
                 "results": done}
     sweep_temporaries(out)  # every writer is done: what a dead worker left goes
+    overview = gather_overview(prep, results) if picture else None
     summary = tiling.combine_stats([r["stats"] for r in results], prep.plan)
     entries = [tile_entry(r) for r in results]
     manifest = {
@@ -593,7 +662,7 @@ def run_tiles(path, out_dir, size, formats, opts, *, read_kw, crs, eng: Engine, 
     text = json.dumps(manifest, sort_keys=True, allow_nan=False, indent=2) + "\n"
     write_file(out / MANIFEST, text.encode("utf-8"))
     return {"manifest": manifest, "failed": [], "faults": faults, "prep": prep,
-            "results": results, "summary": summary, "tileset": ts}
+            "results": results, "summary": summary, "tileset": ts, "overview": overview}
 
 
 # --------------------------------------------------------------------------- eval

@@ -122,10 +122,11 @@ def halo_window(plan: TilePlan, ty: int, tx: int, halo: int) -> tuple[int, int, 
 
 # --------------------------------------------------------------------------- global stats
 
-def window_stats(path, window, read_kw, shape=None) -> dict:
+def window_stats(path, window, read_kw, shape=None, region=None) -> dict:
     """One window's share of the global statistics: valid count, exact min and max, a
     histogram of its heights over its own range, and whether a valid cell starts in it
-    (read one sample further down and right, where the raster goes on)."""
+    (read one sample further down and right, where the raster goes on); with ``region``
+    (:class:`heightmesh.regions.TiledRegion`), how many of its samples are inside."""
     from .readers import read
 
     r0, c0, nr, nc = window
@@ -139,6 +140,8 @@ def window_stats(path, window, read_kw, shape=None) -> dict:
     z = f.z[:nr, :nc][own]
     out = {"window": list(window), "valid": int(z.size), "min": None, "max": None,
            "hist": None, "cells": cells, "warnings": list(f.warnings)}
+    if region is not None:
+        out["inside"] = int(np.count_nonzero(region.mask(window)))
     if z.size:
         lo, hi = float(z.min()), float(z.max())
         out["min"], out["max"] = lo, hi
@@ -229,10 +232,11 @@ def global_stats(parts) -> dict:
 # --------------------------------------------------------------------------- borders
 
 @njit(cache=True)
-def _simplify(z, lo, hi, bound, out, n):
+def _simplify(z, lo, hi, bound, out, n, counts):
     """Greedy 1-D simplification of samples lo..hi (all valid): from each chosen vertex the
     longest edge whose samples all stay within ``bound``, measured with the evaluator's
-    edge interpolation. Appends the chosen indices after lo to ``out``."""
+    edge interpolation, at the samples where ``counts`` is set (``--region``: inside).
+    Appends the chosen indices after lo to ``out``."""
     i = lo
     while i < hi:
         best = i + 1
@@ -240,7 +244,7 @@ def _simplify(z, lo, hi, bound, out, n):
         while j <= hi:
             ok = True
             for k in range(i + 1, j):
-                if abs(_edge_interp(z[i], z[j], 0, i, 0, j, 0, k) - z[k]) > bound:
+                if counts[k] and abs(_edge_interp(z[i], z[j], 0, i, 0, j, 0, k) - z[k]) > bound:
                     ok = False
                     break
             if not ok:
@@ -254,11 +258,12 @@ def _simplify(z, lo, hi, bound, out, n):
 
 
 def border_choice(z: np.ndarray, side_a: np.ndarray, side_b: np.ndarray,
-                  bound: float) -> np.ndarray:
+                  bound: float, inside: np.ndarray | None = None) -> np.ndarray:
     """The vertices of one shared border: indices into its samples.
 
     ``z`` (n,) the border's heights (centred, as the mesh sees them); ``side_a``,
-    ``side_b`` (n−1,) whether the cell beside each segment is valid on either side.
+    ``side_b`` (n−1,) whether the cell beside each segment is valid on either side;
+    ``inside`` (n,) the samples where the bound holds (``--region``; default all).
     A sample is a vertex where either side's coverage of the line starts or stops; in
     between, :func:`_simplify` keeps the fewest the bound needs (greedily). Both
     neighbours call this with the same arrays, so they choose the same vertices.
@@ -267,6 +272,8 @@ def border_choice(z: np.ndarray, side_a: np.ndarray, side_b: np.ndarray,
     a = np.asarray(side_a, dtype=bool)
     b = np.asarray(side_b, dtype=bool)
     n = len(z)
+    counts = (np.ones(n, np.uint8) if inside is None
+              else np.ascontiguousarray(inside, dtype=np.uint8))
     if n < 2:
         return np.zeros(0, np.int64)
     status = a.astype(np.int8) + 2 * b.astype(np.int8)
@@ -284,17 +291,18 @@ def border_choice(z: np.ndarray, side_a: np.ndarray, side_b: np.ndarray,
         if m == 0 or out[m - 1] != k:
             out[m] = k
             m += 1
-        m = _simplify(z, k, j + 1, float(bound), out, m)
+        m = _simplify(z, k, j + 1, float(bound), out, m, counts)
         k = j + 1
     return np.unique(out[:m])
 
 
-def tile_borders(halo_z, halo_valid, hw, window, shared, bound):
+def tile_borders(halo_z, halo_valid, hw, window, shared, bound, inside=None):
     """Chosen border samples of one tile, per shared side, as tile-local (row, col), and
     the validity of the cells on both sides of each shared line (for the weld's check).
 
     ``halo_z``/``halo_valid``: the tile's window grown by a halo (``hw`` its window);
-    every shared side has at least one sample of halo beyond it.
+    every shared side has at least one sample of halo beyond it. ``inside``: the tile
+    window's ``--region`` mask (the same on a border whichever tile reads it).
     """
     a0, b0 = hw[0], hw[1]
     r0, c0, nr, nc = window
@@ -310,7 +318,8 @@ def tile_borders(halo_z, halo_valid, hw, window, shared, bound):
             zs = halo_z[r, lc:lc + nc]
             above = cells[r - 1, lc:lc + nc - 1]
             below = cells[r, lc:lc + nc - 1]
-            k = border_choice(zs, above, below, bound)
+            k = border_choice(zs, above, below, bound,
+                              None if inside is None else inside[r - lr, :])
             out[side] = np.stack([np.full(len(k), r - lr), k], 1)
             beside[("row", r0 + r - lr)] = (above.copy(), below.copy(), c0)
         else:
@@ -318,7 +327,8 @@ def tile_borders(halo_z, halo_valid, hw, window, shared, bound):
             zs = halo_z[lr:lr + nr, c]
             left = cells[lr:lr + nr - 1, c - 1]
             right = cells[lr:lr + nr - 1, c]
-            k = border_choice(zs, left, right, bound)
+            k = border_choice(zs, left, right, bound,
+                              None if inside is None else inside[:, c - lc])
             out[side] = np.stack([k, np.full(len(k), c - lc)], 1)
             beside[("col", c0 + c - lc)] = (left.copy(), right.copy(), r0)
     return {s: np.asarray(p, dtype=np.int64).reshape(-1, 2) for s, p in out.items()}, beside
@@ -366,8 +376,14 @@ def seed_borders(hm, chosen: dict[str, np.ndarray], shape) -> None:
             continue
         if not remove_vertex(s, v, -1.0, 1, hm.sx, hm.sy, False, ring, tris, cost, choice,
                              out, dmap):
-            raise RuntimeError(f"tile border: the template vertex at (row {r}, col {c}) "
-                               "could not be removed")
+            # A long run of removals along one side (with --region, a side outside it
+            # keeps only its ends) leaves the next vertex a fan too big for one hole:
+            # Delaunay flips of its own edges thin it, then the removal goes through.
+            _thin_fan(s, v, hm.stack)
+            if not remove_vertex(s, v, -1.0, 1, hm.sx, hm.sy, False, ring, tris, cost, choice,
+                                 out, dmap):
+                raise RuntimeError(f"tile border: the template vertex at (row {r}, col {c}) "
+                                   "could not be removed")
     # 2. boundary edges on shared sides split at the chosen samples inside them
     todo = []
     for t in range(int(s.cnt[NT])):
@@ -403,6 +419,25 @@ def seed_borders(hm, chosen: dict[str, np.ndarray], shape) -> None:
     # 3. every chosen vertex the tile has is fixed
     ids = s.vid[np.flatnonzero(want)]
     hm.fixed[ids[ids >= 0]] = 1
+
+
+def _thin_fan(s, v, stack, rounds: int = 8) -> None:
+    """Lawson flips from every interior edge out of ``v`` (each flip that fires takes one
+    edge from v), until none fires."""
+    from .halfedge import NT, legalize
+
+    for _ in range(rounds):
+        nt = int(s.cnt[NT])
+        alive = np.repeat(s.talive[:nt].astype(bool), 3)
+        out = np.flatnonzero(alive & (s.tri[:3 * nt] == v) & (s.adj[:3 * nt] >= 0))
+        before = len(out)
+        for e in out.tolist():
+            if s.talive[e // 3] and s.tri[e] == v and s.adj[e] >= 0:
+                legalize(s, e, False, stack)
+        nt = int(s.cnt[NT])
+        alive = np.repeat(s.talive[:nt].astype(bool), 3)
+        if int(np.count_nonzero(alive & (s.tri[:3 * nt] == v) & (s.adj[:3 * nt] >= 0))) >= before:
+            return
 
 
 def check_borders(gm, chosen: dict[str, np.ndarray], valid: np.ndarray) -> None:
@@ -444,6 +479,9 @@ class TileJob:
     write: Any = None       # TileWrite, for `heightmesh tiles`
     keep_mesh: bool = True  # send the mesh back (mesh --tile-size)
     parent_error: float | None = None  # tiles --tileset: the level-1 parent's measured error
+    region: Any = None      # --region: heightmesh.regions.TiledRegion
+    overview: int = 0       # --report-png: the overview's step k (heightmesh.overview), 0 = none
+    edge_quota: int = 0     # --report-png: the most edges this tile sends for the wireframe
 
 
 def _crop_analysis(an, shape, off_r: int, off_c: int):
@@ -463,9 +501,12 @@ def _crop_analysis(an, shape, off_r: int, off_c: int):
     return replace(an, shape=tuple(shape), **d)
 
 
-def _frame_stats(emap, window, plan: TilePlan) -> dict:
+def _frame_stats(emap, window, plan: TilePlan, region=None, gm=None) -> dict:
     """The tile's exact error figures, split so the client can add them up with every
-    sample counted once: its strict interior, and its four sides (grid lines)."""
+    sample counted once: its strict interior, and its four sides (grid lines). With
+    ``region`` (the window's ``--region`` mask) and the tile's mesh ``gm``, the same for
+    the samples inside and outside, and its triangles whose centre lies in either
+    (``pipeline._part_stats``'s rule; a triangle belongs to one tile)."""
     from .evaluation import ErrorMap
 
     r0, c0, nr, nc = window
@@ -506,7 +547,27 @@ def _frame_stats(emap, window, plan: TilePlan) -> dict:
             rr, cc = divmod(k, nc - 2)
             inner["max"] = float(full.flat[k])
             inner["worst"] = (r0 + 1 + rr, c0 + 1 + cc)
-    return {"window": list(window), "inner": inner, "lines": lines}
+    out = {"window": list(window), "inner": inner, "lines": lines}
+    if region is not None:
+        region = np.asarray(region, dtype=bool)
+        for side, (rs, cs) in {"T": (0, slice(None)), "B": (nr - 1, slice(None)),
+                               "L": (slice(None), 0), "R": (slice(None), nc - 1)}.items():
+            lines[side]["inside"] = region[rs, cs].copy()
+        part = {}
+        for name, mask in (("inside", region), ("outside", ~region)):
+            e = (err[1:-1, 1:-1][meshed[1:-1, 1:-1] & mask[1:-1, 1:-1]]
+                 if nr > 2 and nc > 2 else np.zeros(0))
+            part[name] = {"n": int(e.size), "sum2": float((e * e).sum()),
+                          "max": float(e.max()) if e.size else 0.0, "triangles": 0}
+        if gm is not None and gm.n_triangles:
+            v, f = gm.vertices, gm.faces
+            r = v[:, 0][f].mean(axis=1)
+            c = v[:, 1][f].mean(axis=1)
+            at = region[np.floor(r + 0.5).astype(int), np.floor(c + 0.5).astype(int)]
+            part["inside"]["triangles"] = int(np.count_nonzero(at))
+            part["outside"]["triangles"] = int(len(at) - np.count_nonzero(at))
+        out["region"] = part
+    return out
 
 
 def combine_stats(parts: list[dict], plan: TilePlan) -> dict:
@@ -529,9 +590,25 @@ def combine_stats(parts: list[dict], plan: TilePlan) -> dict:
     tot = {"n": 0, "sum": 0.0, "sum2": 0.0, "unmeshed": 0, "nodata": 0, "nan": 0,
            "meshable": 0, "meshable_cov": 0}
     best, worst = -1.0, None
+    with_region = bool(parts) and all("region" in p for p in parts)
+    hin = np.zeros((len(rows_l), C), bool)
+    vin = np.zeros((len(cols_l), R), bool)
+    reg = {k: {"n": 0, "sum2": 0.0, "max": 0.0, "triangles": 0} for k in ("inside", "outside")}
     for p in parts:
         r0, c0, nr, nc = p["window"]
         inner = p["inner"]
+        if with_region:
+            for k, a in reg.items():
+                b = p["region"][k]
+                a["n"] += b["n"]
+                a["sum2"] += b["sum2"]
+                a["max"] = max(a["max"], b["max"])
+                a["triangles"] += b["triangles"]
+            L = p["lines"]
+            hin[ri[r0], c0:c0 + nc] |= L["T"]["inside"]
+            hin[ri[r0 + nr - 1], c0:c0 + nc] |= L["B"]["inside"]
+            vin[ci[c0], r0:r0 + nr] |= L["L"]["inside"]
+            vin[ci[c0 + nc - 1], r0:r0 + nr] |= L["R"]["inside"]
         for k in tot:
             tot[k] += inner[k]
         if inner["worst"] is not None and (
@@ -557,12 +634,20 @@ def combine_stats(parts: list[dict], plan: TilePlan) -> dict:
     # column lines skip the samples on a row line (counted there)
     keep = np.ones(R, bool)
     keep[rows_l] = False
-    blocks = [(HL["err"], hcov, hval, hmb, hbad, lambda k, j: (int(rows_l[k]), int(j))),
+    blocks = [(HL["err"], hcov, hval, hmb, hbad, lambda k, j: (int(rows_l[k]), int(j)), hin),
               (VL[:, keep], vcov[:, keep], vval[:, keep], vmb[:, keep], vbad[:, keep],
-               lambda k, j, rk=np.flatnonzero(keep): (int(rk[j]), int(cols_l[k])))]
-    for e, cov, val, mb, bad, where in blocks:
+               lambda k, j, rk=np.flatnonzero(keep): (int(rk[j]), int(cols_l[k])),
+               vin[:, keep])]
+    for e, cov, val, mb, bad, where, ins in blocks:
         meshed = np.isfinite(e)
         ev = e[meshed]
+        if with_region:
+            for k, sel in (("inside", meshed & ins), ("outside", meshed & ~ins)):
+                x = e[sel]
+                reg[k]["n"] += int(x.size)
+                reg[k]["sum2"] += float((x * x).sum())
+                if x.size:
+                    reg[k]["max"] = max(reg[k]["max"], float(x.max()))
         tot["n"] += int(ev.size)
         tot["sum"] += float(ev.sum())
         tot["sum2"] += float((ev * ev).sum())
@@ -591,6 +676,11 @@ def combine_stats(parts: list[dict], plan: TilePlan) -> dict:
     out["nodata_covered"] = int(tot["nodata"])
     out["nan_interpolated"] = int(tot["nan"])
     out["coverage"] = (float(tot["meshable_cov"]) / tot["meshable"]) if tot["meshable"] else 1.0
+    if with_region:  # pipeline._part_stats's figures, each sample and triangle once
+        for k, a in reg.items():
+            out[k] = {"max_error": float(a["max"]),
+                      "rms_error": float(np.sqrt(a["sum2"] / a["n"])) if a["n"] else 0.0,
+                      "triangles": int(a["triangles"])}
     return out
 
 
@@ -599,11 +689,14 @@ def tile_halo(levels: int) -> int:
     return max(1, 1 << int(levels))
 
 
-def mesh_window(big, hw, window, shared, opts, offset: float, suggested: dict):
+def mesh_window(big, hw, window, shared, opts, offset: float, suggested: dict, region=None):
     """The border-constrained mesh of one tile from a field already read: ``big`` holds the
     samples of ``hw`` (the tile's ``window`` grown by :func:`tile_halo`, clipped to the
     raster), ``shared`` which sides are borders with a neighbour, ``opts`` the resolved
     options (levels, tau, max_error), ``offset`` the whole raster's re-centring.
+
+    ``region``: the tile window's ``--region`` mask (the bound holds inside it, on the
+    borders too).
 
     Returns (MeshResult in tile-local (row, col), the chosen border samples per side, the
     cell validity beside each shared line, the tile's HeightField). The 3D Tiles levels
@@ -622,7 +715,7 @@ def mesh_window(big, hw, window, shared, opts, offset: float, suggested: dict):
                    warnings=[], meta=dict(big.meta, window=list(window)))
     centred_big = _shifted(big, -offset)
     chosen, beside = tile_borders(centred_big.z, big.valid, hw, window, shared,
-                                  float(opts.max_error))
+                                  float(opts.max_error), region)
     full = analyse(centred_big, levels=int(opts.levels), wavelet=opts.wavelet)
     centred = _shifted(tile, -offset)
     prep = Analysed(shape=tile.shape, offset=offset, centred=centred,
@@ -630,7 +723,7 @@ def mesh_window(big, hw, window, shared, opts, offset: float, suggested: dict):
                     wavelets=_crop_analysis(full, tile.shape, lr, lc),
                     suggested=dict(suggested), denoise=False)
     del full, centred_big
-    result = mesh(tile, opts, analysis=prep,
+    result = mesh(tile, opts, analysis=prep, region=region,
                   seed=lambda hm: seed_borders(hm, chosen, tile.shape))
     check_borders(result.mesh, chosen, tile.valid)
     return result, chosen, beside, tile
@@ -651,6 +744,7 @@ def mesh_tile(job: TileJob) -> dict:
     r0, c0, nr, nc = window
     lr, lc = r0 - hw[0], c0 - hw[1]
     base = {"index": [ty, tx], "window": list(window), "warnings": list(big.warnings)}
+    inside = job.region.mask(window) if job.region is not None else None
     v = big.valid[lr:lr + nr, lc:lc + nc]
     if not (nr > 1 and nc > 1 and (v[:-1, :-1] & v[1:, :-1] & v[:-1, 1:] & v[1:, 1:]).any()):
         # all nodata: nothing to mesh, nothing on its borders either
@@ -658,8 +752,15 @@ def mesh_tile(job: TileJob) -> dict:
 
         tile = replace(big, z=big.z[lr:lr + nr, lc:lc + nc], valid=v)
         base.update(triangles=0, vertices=0, max_error=0.0, levels=[], empty=True,
-                    stats=_empty_stats(tile, window, plan, job.offset),
+                    stats=_empty_stats(tile, window, plan, job.offset, inside),
                     seconds={"read": t_read, "total": time.perf_counter() - t0})
+        if job.overview:
+            from .overview import tile_part, work_heights
+
+            base["overview"] = tile_part(
+                work_heights(tile.z, job.offset), tile.valid, np.full(tile.shape, np.nan),
+                window, plan.owned(ty, tx), job.overview, np.zeros((0, 2), np.int64),
+                np.zeros((0, 3), np.int64), job.edge_quota)
         if job.write is not None:
             base["files"] = []
             base["bounds"] = None
@@ -668,16 +769,23 @@ def mesh_tile(job: TileJob) -> dict:
                             np.zeros(0, np.float64))
         return base
     result, chosen, beside, tile = mesh_window(big, hw, window, plan.shared(ty, tx), opts,
-                                               job.offset, job.suggested)
+                                               job.offset, job.suggested, inside)
     del big
     faults = []
     if job.run_check:
         from .meshcheck import check_mesh
 
         faults = [f"tile {ty}/{tx}: {f}" for f in
-                  check_mesh(result.mesh, result.field, max_error=opts.max_error)]
-    stats = _frame_stats(result.errors, window, plan)
+                  check_mesh(result.mesh, result.field, max_error=opts.max_error,
+                             bound_mask=inside)]
+    stats = _frame_stats(result.errors, window, plan, inside, result.mesh)
     gm = result.mesh
+    if job.overview:
+        from .overview import tile_part
+
+        base["overview"] = tile_part(result.field.z, result.field.valid, result.errors.error,
+                                     window, plan.owned(ty, tx), job.overview, gm.vertices,
+                                     gm.faces, job.edge_quota)
     verts = (gm.vertices + np.array([r0, c0])).astype(np.int32)
     heights = result.field.z[gm.vertices[:, 0], gm.vertices[:, 1]].astype(np.float64)
     base.update(triangles=gm.n_triangles, vertices=gm.n_vertices,
@@ -701,13 +809,13 @@ def _translation(dc, dr):
     return Affine.translation(dc, dr)
 
 
-def _empty_stats(tile, window, plan, offset):
+def _empty_stats(tile, window, plan, offset, region=None):
     from .evaluation import ErrorMap
 
     nr, nc = tile.shape
     emap = ErrorMap(interp=np.full((nr, nc), np.nan), covered=np.zeros((nr, nc), bool),
                     z=tile.z - offset, valid=tile.valid)
-    return _frame_stats(emap, window, plan)
+    return _frame_stats(emap, window, plan, region)
 
 
 # --------------------------------------------------------------------------- the weld

@@ -90,9 +90,10 @@ def run_cli(*args, code=None, **kw):
 
 # --------------------------------------------------------------------------- meshes
 
-def assert_mesh_ok(mesh: GridMesh, field: HeightField, max_error=None) -> None:
-    """Run the full mesh checker and fail with every fault listed."""
-    faults = check_mesh(mesh, field, max_error=max_error)
+def assert_mesh_ok(mesh: GridMesh, field: HeightField, max_error=None, bound_mask=None) -> None:
+    """Run the full mesh checker and fail with every fault listed (the bound only where
+    ``bound_mask`` is set, when given: ``--region``)."""
+    faults = check_mesh(mesh, field, max_error=max_error, bound_mask=bound_mask)
     if faults:
         rows, cols = field.shape
         head = (f"mesh check failed: {len(faults)} fault(s) for a mesh of "

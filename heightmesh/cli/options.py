@@ -277,8 +277,6 @@ TILED_USAGE_ERRORS = {
     "max_triangles": ("--max-triangles", "a cap on the whole mesh has no per-tile meaning"),
     "denoise": ("--denoise", "it would move the shared border heights"),
     "emit_levels": ("--emit-levels", "the level meshes are per tile"),
-    "region": ("--region", "not available with tiles yet"),
-    "report_png": ("--report-png", "not available with tiles yet"),
 }
 
 
@@ -303,8 +301,11 @@ Options in tiled work (mesh --tile-size, tiles; docs/tiles.md):
                over the raster), --levels (default from the tile size), --crs
                and its default UTM zone, --band --encoding --z-scale
                --cell-size, --report (the whole, plus one entry per tile)
-  usage error  --max-triangles, --denoise, --emit-levels, --region,
-               --report-png, --target-error without --max-error
+  from tiles   --region (tested per window, the bound inside at every sample,
+               inside/outside exact), --report-png (from an overview the tiles
+               gather: every k-th sample, the block maximum of the error)
+  usage error  --max-triangles, --denoise, --emit-levels, --target-error
+               without --max-error, --region with --tileset
   run-time     --workers --scheduler --memory-limit --quiet --resume: never
                in a tile's hash or the manifest
   tileset      --tileset --lod-levels --no-skirts (tiles only): global; in

@@ -8,8 +8,9 @@ import inspect
 import click
 
 from ..errors import CheckFailed
-from .options import (EXIT_HELP, TILED_HELP, build_options, check_cluster, check_tiled, cluster_options,
-                      format_list, input_options, mesh_options, read_kw, run_options)
+from .options import (EXIT_HELP, TILED_HELP, build_options, check_cluster, check_report_png,
+                      check_tiled, cluster_options, format_list, input_options, mesh_options,
+                      read_kw, run_options)
 
 
 @click.command("tiles", epilog=EXIT_HELP)
@@ -41,13 +42,18 @@ from .options import (EXIT_HELP, TILED_HELP, build_options, check_cluster, check
               "own triangles).")
 @click.option("--ascii", "ascii_ply", is_flag=True, help="ASCII PLY instead of binary.")
 @click.option("--report", default=None, help="JSON report of the whole run; - for stdout.")
+@click.option("--report-png", default=None, type=click.Path(dir_okay=False),
+              help="The picture of the whole run, from an overview the tiles gather: "
+                   "hillshade with the tile borders and the wireframe (or, when denser than "
+                   "the display, the vertex density), the error map by block maximum, the "
+                   "per-level chart.")
 @click.option("--check", "run_check", is_flag=True,
               help="Run the full mesh checker on every tile; exit 1 on any fault.")
 @run_options
 @click.pass_context
 def tiles_cmd(ctx, input, out_dir, tile_size, formats, resume, tileset, lod_levels, no_skirts,
               workers, scheduler, memory_limit, band, encoding, z_scale, cell_size, tile, crs,
-              normals, ascii_ply, report, run_check, quiet, debug, **mesh_kw):
+              normals, ascii_ply, report, report_png, run_check, quiet, debug, **mesh_kw):
     """Mesh a raster of any size into one mesh file per tile, crack-free.
 
     Writes DIR/{ty}/{tx}.{ext} (tile row and column; every format of --format) and, last
@@ -77,20 +83,28 @@ def tiles_cmd(ctx, input, out_dir, tile_size, formats, resume, tileset, lod_leve
 
     check_cluster(workers, scheduler, memory_limit)
     check_tiled(mesh_kw, what="tiles")
-    if report is not None and report != "-" and Path(report).resolve().parent == \
-            Path(out_dir).resolve() and Path(report).name == "manifest.json":
-        raise click.UsageError("--report cannot be the manifest")
+    check_report_png(report_png)
+    for name, given in (("--report", report), ("--report-png", report_png)):
+        if given is not None and given != "-" and Path(given).resolve().parent == \
+                Path(out_dir).resolve() and Path(given).name == "manifest.json":
+            raise click.UsageError(f"{name} cannot be the manifest")
     from ..errors import OptionError
-    from ..outputs import refuse_inputs
+    from ..outputs import Outputs
 
+    # the report and the picture: one all-or-nothing unit, checked before any work
+    side = Outputs()
+    side.declare(report if report != "-" else None, "--report")
+    side.declare(report_png, "--report-png")
     try:
-        refuse_inputs([("--report", report)] if report and report != "-" else [],
-                      [("input", input)])
+        side.check(inputs=[("input", input), ("--region file", mesh_kw.get("region"))])
     except OptionError as err:
         raise click.UsageError(str(err)) from None
     for name, given in (("--lod-levels", lod_levels is not None), ("--no-skirts", no_skirts)):
         if given and not tileset:
             raise click.UsageError(f"{name} is an option of --tileset")
+    if tileset and mesh_kw.get("region"):
+        raise click.UsageError("--region cannot be used with --tileset: the coarse levels are "
+                               "meshed and measured at every sample")
     opts = build_options(mesh_kw)
     size = tile_size or DEFAULT_TILE_SIZE
     rk = read_kw(band, encoding, z_scale, cell_size, tile)
@@ -109,7 +123,8 @@ def tiles_cmd(ctx, input, out_dir, tile_size, formats, resume, tileset, lod_leve
         with engine(workers, scheduler, memory_limit, quiet) as eng:
             out = run_tiles(input, out_dir, size, formats, opts, read_kw=rk, crs=crs, eng=eng,
                             resume=resume, normals=normals, ascii_ply=ascii_ply,
-                            run_check=run_check, quiet=quiet, tileset=ts_opts)
+                            run_check=run_check, quiet=quiet, tileset=ts_opts,
+                            picture=report_png is not None, region=mesh_kw.get("region"))
     except KeyboardInterrupt:
         # the cluster is closed: what a killed writer left goes too
         sweep_temporaries(out_dir)
@@ -126,16 +141,26 @@ def tiles_cmd(ctx, input, out_dir, tile_size, formats, resume, tileset, lod_leve
                    f"no manifest (--resume makes only the rest)", err=True)
         sys.exit(1)
     m = out["manifest"]
-    if report is not None:
+    if report is not None or report_png is not None:
         from .batch import job_parameters
 
         rep = _report(input, out, m, ctx.params, job_parameters, quiet, debug, rk, crs)
-        from ..outputs import write_file, write_stdout
+        with side:
+            if report_png is not None:
+                from ..errors import shown
+                from ..picture import render_overview_png
 
-        if report == "-":
-            write_stdout(dumps_report(rep))
-        else:
-            write_file(report, dumps_report(rep).encode("utf-8"))
+                s = out["summary"]
+                side.stage(report_png, render_overview_png(
+                    out["overview"], max_error=s["max_error"], rms_error=s["rms_error"],
+                    worst=s.get("worst"), triangles=m["triangles"], levels=rep["levels"],
+                    title=shown(Path(input).name), bound=opts.max_error,
+                    inside_max=s.get("inside", {}).get("max_error")))
+            if report == "-":
+                side.stage_stdout(dumps_report(rep))
+            elif report is not None:
+                side.stage(report, dumps_report(rep).encode("utf-8"))
+            side.commit()
     if not quiet:
         click.echo(f"{input}: {len(m['tiles'])} tiles ({kept} kept), {m['triangles']:,} "
                    f"triangles, max error {m['max_error']:.4g} (rms {m['rms_error']:.4g}) in "
@@ -187,6 +212,7 @@ def _report(input, out, m, argv, job_parameters, quiet, debug, rk, crs) -> dict:
         "seconds": {"read": round(prep.seconds, 6), "analyse": 0.0,
                     "mesh": m["seconds"]["tiles"], "write": 0.0,
                     "total": m["seconds"]["total"]},
+        **{k: s[k] for k in ("inside", "outside") if k in s},
         "warnings": list(prep.warnings), "tiles": m["tiles"],
         "tile_size": m["tile_size"], "tile_grid": m["tile_grid"],
         **({"tileset": m["tileset"]} if "tileset" in m else {}),
