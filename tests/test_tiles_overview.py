@@ -319,6 +319,13 @@ def test_region_from_the_command_line(utm_holes, tmp_path):
     man = json.loads((out / "manifest.json").read_text())
     assert man["parameters"]["region"]["name"] == "r.geojson"
     assert man["triangles"] == r["triangles"]
+    # kept tiles are measured with the region again: the same figures
+    run_cli("tiles", path, "--max-error", "0.5", "--tile-size", "64", "--workers", "1",
+            "--region", region, "--out-dir", out, "--resume", "--report", tmp_path / "k.json",
+            "-q", code=0)
+    k = json.loads((tmp_path / "k.json").read_text())
+    assert k["inside"] == r["inside"] and k["outside"] == r["outside"]
+    assert k["levels"] == [dict(e, seconds=0.0) for e in t["levels"]]
     # the pyramid's coarse levels have no region: a usage error, before any work
     res = run_cli("tiles", path, "--max-error", "0.5", "--region", region, "--tileset",
                   "--out-dir", tmp_path / "ts")
