@@ -20,7 +20,13 @@ from .gridmesh import GridMesh
 DEFAULT_ALPHA = 0.7
 DEFAULT_DELTA_LAMBDA = 2e-4
 DEFAULT_ROUNDS = 3
+# --effort: how much work goes into a small mesh once the bound holds (docs/method.md,
+# "Effort"; the curve of triangles against time is in bench/results.md)
+EFFORTS = (0, 1, 2)
+DEFAULT_EFFORT = 2
 DELTA_D_PER_BOUND = 16.0
+FAST_DELTA_D_PER_BOUND = 128.0  # --effort 0
+BALANCED_DELTA_D_PER_BOUND = 64.0  # --effort 1
 TARGET_DELTA_D_FRACTION = 0.005
 
 
@@ -38,6 +44,7 @@ class MeshOptions:
     levels: int | None = None
     wavelet: str | None = None
     denoise: bool = False
+    effort: int = DEFAULT_EFFORT
     rounds: int = DEFAULT_ROUNDS
 
     def validate(self) -> None:
@@ -49,6 +56,7 @@ class MeshOptions:
         if self.delta_d is None and self.max_error is not None:
             v.derived("max-error", DELTA_D_PER_BOUND * float(self.max_error),
                       f"the default --delta-d ({DELTA_D_PER_BOUND:g} × E)")
+        v.one_of("effort", self.effort, EFFORTS)
         v.unit_interval("alpha", self.alpha)
         v.at_least("max-triangles", self.max_triangles, 2)
         v.at_least("levels", self.levels, 1)
@@ -117,7 +125,8 @@ def analyse(field: HeightField, *, levels: int | None = None, wavelet: str | Non
         centred = wavelets.denoise(centred, wavelet=wavelet)
     return Analysed(
         shape=tuple(field.shape), offset=offset, centred=centred,
-        work=_shifted(centred, offset), original=original,
+        # the mesh carries the input's own heights (no copy), the de-noised ones with denoise
+        work=_shifted(centred, offset) if denoise else field, original=original,
         wavelets=wavelets.analyse(centred, levels=levels, wavelet=wavelet),
         suggested=wavelets.suggest(centred), denoise=bool(denoise))
 
@@ -152,8 +161,11 @@ def _resolve(opts: MeshOptions, prep: Analysed) -> MeshOptions:
     if used.delta_d is None:
         if opts.max_error is not None:
             # detail below 16 x the bound is left to the completion, which places
-            # vertices more economically than edge splits (docs/method.md, Defaults)
-            used.delta_d = DELTA_D_PER_BOUND * float(opts.max_error)
+            # vertices more economically than edge splits (docs/method.md, Defaults);
+            # the lowest effort leaves it more (the levels then cost a fifth)
+            per = (FAST_DELTA_D_PER_BOUND if opts.effort <= 0 else
+                   BALANCED_DELTA_D_PER_BOUND if opts.effort == 1 else DELTA_D_PER_BOUND)
+            used.delta_d = per * float(opts.max_error)
         elif opts.target_error is not None:
             # the criterion already keeps triangles within it from splitting, so
             # a low threshold only refines where the error is still too large
@@ -176,28 +188,42 @@ class _LevelLog:
         self.keep_meshes = keep_meshes
         self.entries: list[dict[str, Any]] = []
         self.meshes: list[tuple[int, str, GridMesh]] = []
+        self.memo: dict = {}  # per-triangle sums of squares, between levels
 
-    def __call__(self, level: int, stage: str, t_start: float) -> None:
-        from .evaluation import sample_errors
-
-        gm = self.hm.export()
-        ev = sample_errors(gm, self.field).summary()
+    def __call__(self, level: int, stage: str, t_start: float, final: bool = False) -> None:
+        # one pass over the half-edge arrays, no export (a level report was a full
+        # export and evaluation; ``field`` is the heights ``hm`` was built on); the
+        # last stage's figures come from the final evaluation (see settle)
+        if final:
+            self.memo = {}  # the per-triangle sums are not needed any more
+            ev = {"vertices": self.hm.vertices, "triangles": self.hm.triangles,
+                  "max_error": None, "rms_error": None}
+        else:
+            ev = self.hm.error_stats(self.memo)
         self.entries.append({
-            "level": int(level), "stage": stage, "vertices": gm.n_vertices,
-            "triangles": gm.n_triangles, "max_error": ev["max_error"],
+            "level": int(level), "stage": stage, "vertices": ev["vertices"],
+            "triangles": ev["triangles"], "max_error": ev["max_error"],
             "rms_error": ev["rms_error"],
             "seconds": round(float(time.perf_counter() - t_start), 6)})
         if self.keep_meshes:
-            self.meshes.append((int(level), stage, gm))
+            self.meshes.append((int(level), stage, self.hm.export()))
+
+    def settle(self, summary: dict) -> None:
+        """The last stage is the final mesh: its figures are the final evaluation's."""
+        for e in self.entries:
+            if e["max_error"] is None:
+                e["max_error"] = summary["max_error"]
+                e["rms_error"] = summary["rms_error"]
 
 
 def _counted_samples(field: HeightField, region: np.ndarray | None):
-    """(heights whose error counts, NaN elsewhere; region as a flat uint8 mask)."""
-    zs = field.z.copy()
+    """(heights whose error counts, NaN elsewhere, or None for all of them; region as
+    a flat uint8 mask)."""
     if region is None:
-        return zs, np.ones(field.z.size, np.uint8)
+        return None, np.ones(field.z.size, np.uint8)
     if region.shape != field.z.shape:
         raise ValueError(f"region mask has shape {region.shape}, raster has {field.z.shape}")
+    zs = field.z.copy()
     zs[~region] = np.nan
     return zs, region.ravel().astype(np.uint8)
 
@@ -208,8 +234,10 @@ def _initial_mesh(prep: Analysed, opts: MeshOptions, zs: np.ndarray, pixel: tupl
     from .halfedge import HalfEdgeMesh
 
     tmesh, _info = templates.template_mesh(prep.centred, prep.wavelets, tau=opts.tau)
-    z = prep.centred.z
-    hm = HalfEdgeMesh(np.where(prep.centred.valid, z, np.nan), zs, sx=pixel[0], sy=pixel[1])
+    # the triangle errors are kept exact against the run's error criterion
+    bound = opts.max_error if opts.max_error is not None else opts.target_error
+    hm = HalfEdgeMesh(prep.centred.z, zs, sx=pixel[0], sy=pixel[1], bound=bound,
+                      cap_v=2 * len(tmesh.vertices) + 64, cap_t=2 * len(tmesh.faces) + 64)
     hm.load(tmesh)
     return hm
 
@@ -221,8 +249,8 @@ def _complete(hm, opts: MeshOptions, log: _LevelLog) -> None:
 
     t_start = time.perf_counter()
     complete(hm, float(opts.max_error))
-    clean_up(hm, float(opts.max_error), opts.alpha)
-    log(0, "complete", t_start)
+    clean_up(hm, float(opts.max_error), opts.alpha, effort=opts.effort)
+    log(0, "complete", t_start, final=opts.max_triangles is None)
 
 
 def _cap(hm, opts: MeshOptions, log: _LevelLog, in_region: str, warnings: list[str]) -> bool:
@@ -233,7 +261,7 @@ def _cap(hm, opts: MeshOptions, log: _LevelLog, in_region: str, warnings: list[s
     t_start = time.perf_counter()
     before = hm.triangles
     left = reduce_to(hm, opts.max_triangles)
-    log(0, "cap", t_start)
+    log(0, "cap", t_start, final=True)
     reached = hm.max_error()  # where the bound applies (inside the region, if any)
     what = (f"--max-triangles {opts.max_triangles}: reduced the mesh from {before:,} to "
             f"{left:,} triangles, max error {reached:.6g}{in_region}")
@@ -263,6 +291,27 @@ def _summary(final: GridMesh, prep: Analysed, region: np.ndarray | None):
     return emap, summary
 
 
+def _without_gc(fn):
+    """Python's cycle collector stays off while a mesh is made: the run creates no
+    cycles, and each kernel call's small objects made it scan the whole heap
+    (5 % of the level loop's time under perf)."""
+    import functools
+    import gc
+
+    @functools.wraps(fn)
+    def run(*args, **kw):
+        was = gc.isenabled()
+        gc.disable()
+        try:
+            return fn(*args, **kw)
+        finally:
+            if was:
+                gc.enable()
+
+    return run
+
+
+@_without_gc
 def mesh(
     field: HeightField,
     options: MeshOptions | None = None,
@@ -302,7 +351,8 @@ def mesh(
         setattr(opts, k, v)
     opts.validate()
     t_start = time.perf_counter()
-    if analysis is None:
+    own_analysis = analysis is None
+    if own_analysis:
         analysis = analyse(field, levels=opts.levels, wavelet=opts.wavelet, denoise=opts.denoise)
     else:
         analysis.fits(field, opts)
@@ -322,6 +372,11 @@ def mesh(
     log(used.levels - 1, "template", t_mesh)
     refine_levels(hm, analysis.wavelets, used, delta_d=used.delta_d, tau=used.tau,
                   region_flat=region_flat, record=log)
+    log.memo = {}  # kept only between levels: the completion remakes most triangles
+    if own_analysis:  # the levels were its last use: free it for the completion
+        from dataclasses import replace
+
+        analysis = replace(analysis, wavelets=None)
     if used.max_error is not None:
         _complete(hm, used, log)
     elif used.target_error is not None and (reached := hm.max_error()) > used.target_error:
@@ -332,10 +387,12 @@ def mesh(
     capped = False
     if used.max_triangles is not None and hm.triangles > used.max_triangles:
         capped = _cap(hm, used, log, in_region, warnings)
-    final = hm.export().canonical()
+    final = hm.export()  # canonical already
+    log.hm = hm = None  # the mesh under edit is freed before the final evaluation
     t_mesh = time.perf_counter() - t_mesh
 
     emap, summary = _summary(final, analysis, region)
+    log.settle(summary)
     seconds = {"analyse": t_analyse, "mesh": t_mesh, "total": time.perf_counter() - t_start}
     return MeshResult(
         field=analysis.work, mesh=final, options=used, levels=log.entries,
