@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 HM     := $(VENV)/bin/heightmesh
 SHARED ?= ../shared
 
-.PHONY: all venv node test baseline demo bench bench-scale bench-tileset experiments samples clean
+.PHONY: all venv pyc node test baseline demo bench bench-scale bench-tileset experiments samples clean
 .DELETE_ON_ERROR:
 
 all: test
@@ -14,6 +14,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m compileall -q heightmesh
 	touch $@
 
 venv: $(VENV)/.installed
@@ -49,7 +50,12 @@ $(VENV)/.bench: $(VENV)/.installed
 	$(PY) -m pip install -q -e '.[test,bench]'
 	touch $@
 
-bench: $(VENV)/.bench
+# bytecode as a regular install has it (an editable install under PYTHONDONTWRITEBYTECODE
+# would compile every module from source on each command: 0.1-0.15 s)
+pyc: venv
+	$(PY) -m compileall -q heightmesh
+
+bench: $(VENV)/.bench pyc
 	$(PY) bench/run.py --shared $(SHARED)
 
 # tiled meshing of fBm 4097² and 8193² on local Dask clusters (about 30 minutes)

@@ -372,7 +372,9 @@ def _pgm_core(label: str, size: int, read_at: Callable[[int, int | None], bytes]
         text = read_at(off, None)
         if b"#" in text:
             text = re.sub(rb"#[^\r\n]*", b" ", text)
-        bad = re.search(rb"[^0-9 \t\n\x0b\x0c\r]", text)
+        bad = None
+        if _P2_CLASS[np.frombuffer(text, np.uint8)].any():
+            bad = re.search(rb"[^0-9 \t\n\x0b\x0c\r]", text)
         if bad is not None:
             s, e = bad.start(), bad.start()
             while s > 0 and text[s - 1] not in _WS_SET:
@@ -384,24 +386,24 @@ def _pgm_core(label: str, size: int, read_at: Callable[[int, int | None], bytes]
                 raise _err(label, f"bad P2 raster: expected decimal samples 0..{maxval}, found "
                                   f"{text[s:e]!r} as sample {index} (row {index // w}, "
                                   f"col {index % w})")
-            tokens = text[:s].split()
+            text = text[:s]
             warn.append(f"{label}: extra data after the first image ignored")
-        else:
-            tokens = text.split()
-        if len(tokens) < nsamp:
+        starts, ends = _p2_tokens(text)
+        if len(starts) < nsamp:
             raise _err(label, f"truncated P2 raster: expected {nsamp} samples ({w}×{h}), "
-                              f"found {len(tokens)}")
-        if len(tokens) > nsamp and not warn:
-            warn.append(f"{label}: {len(tokens) - nsamp} extra values after the first image "
+                              f"found {len(starts)}")
+        if len(starts) > nsamp and not warn:
+            warn.append(f"{label}: {len(starts) - nsamp} extra values after the first image "
                         "ignored")
-        tokens = tokens[:nsamp]
-        if max(map(len, tokens)) > 6:
-            tokens = [t.lstrip(b"0") or b"0" for t in tokens]
+        arr = _p2_values(text, starts[:nsamp], ends[:nsamp])
+        if arr is None:  # a sample of more than 6 digits: leading zeros, or too large
+            tokens = [t.lstrip(b"0") or b"0" for t in text.split()[:nsamp]]
             for i, t in enumerate(tokens):
                 if len(t) > 6:
                     raise _err(label, f"bad P2 raster: sample {t[:12].decode()}... at row {i // w}, "
                                       f"col {i % w} exceeds maxval {maxval}")
-        arr = np.array(tokens).astype(np.int64).reshape(h, w)
+            arr = np.array(tokens).astype(np.int64)
+        arr = arr.reshape(h, w)
     if window is not None:  # a P2 is parsed whole, then cut
         r0, c0, wr, wc = (int(v) for v in window)
         arr = arr[r0:r0 + wr, c0:c0 + wc]
@@ -414,6 +416,39 @@ def _pgm_core(label: str, size: int, read_at: Callable[[int, int | None], bytes]
     out = arr.astype(np.uint8 if maxval < 256 else np.uint16)
     info = {"maxval": maxval, "format": magic, "warnings": warn, "shape": (h, w)}
     return out, info
+
+
+# bytes that may not appear in a P2 raster (after comments are blanked): not a digit, not
+# whitespace
+_P2_CLASS = np.ones(256, bool)
+_P2_CLASS[np.frombuffer(b"0123456789" + _WS, np.uint8)] = False
+
+
+def _p2_tokens(text: bytes):
+    """(starts, ends) of the digit runs of a P2 raster that holds only digits and
+    whitespace (checked by the caller)."""
+    digit = np.frombuffer(text, np.uint8) > 0x20  # every non-whitespace byte is a digit here
+    step = np.diff(digit.view(np.int8), prepend=np.int8(0), append=np.int8(0))
+    return np.flatnonzero(step == 1), np.flatnonzero(step == -1)
+
+
+def _p2_values(text: bytes, starts, ends):
+    """The decimal values of the digit runs, as int64, or None when one is longer
+    than 6 digits (the caller's slower path says why). Parsing the bytes in numpy
+    takes a tenth of the time of splitting them into Python objects."""
+    length = ends - starts
+    longest = int(length.max()) if len(length) else 0
+    if longest > 6:
+        return None
+    b = np.frombuffer(text, np.uint8)
+    vals = np.zeros(len(starts), np.int64)
+    last = ends - 1
+    scale = 1
+    for k in range(longest):
+        digit = b[np.maximum(last - k, 0)].astype(np.int64) - 0x30
+        vals += np.where(length > k, digit, 0) * scale
+        scale *= 10
+    return vals
 
 
 def parse_pgm(data: bytes, path: str = "<bytes>", *, max_bytes: int | None = None):
