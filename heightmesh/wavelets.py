@@ -117,10 +117,18 @@ def max_levels(shape) -> int:
     return max(1, n.bit_length() - 1) if n >= 1 else 1
 
 
+def _valid_heights(field: HeightField) -> np.ndarray:
+    """The valid heights, flat (a view when every sample is valid)."""
+    return field.z.ravel() if field.valid.all() else field.z[field.valid]
+
+
 def height_range(field: HeightField) -> float:
     """Robust height range of the valid samples: 99.5th − 0.5th percentile,
     falling back to max − min when that is 0 (0.0 for a constant field)."""
-    z = field.z[field.valid]
+    return _robust_range(_valid_heights(field))
+
+
+def _robust_range(z: np.ndarray) -> float:
     if z.size == 0:
         return 0.0
     lo, hi = np.percentile(z, [0.5, 99.5])
@@ -132,8 +140,12 @@ def height_range(field: HeightField) -> float:
 
 def _floor_threshold(field: HeightField) -> float:
     """Smallest meaningful threshold: float noise of the heights."""
-    z = field.z[field.valid]
-    scale = float(np.abs(z).max()) if z.size else 0.0
+    return _floor_of(_valid_heights(field))
+
+
+def _floor_of(z: np.ndarray) -> float:
+    # the largest |z| without an array of them
+    scale = max(abs(float(z.max())), abs(float(z.min()))) if z.size else 0.0
     return 1e-9 * (1.0 + scale)
 
 
@@ -161,10 +173,14 @@ def suggest(field: HeightField) -> dict:
     range (99.5th − 0.5th percentile of the valid heights), both in height units
     on the same scale as √e. A range fraction scales with ``--z-scale`` and with
     the relief, and ignores a few spikes."""
+    # the valid heights gathered once for the range and the floor (each default alone
+    # would gather them twice)
+    z = _valid_heights(field)
+    span, floor = _robust_range(z), _floor_of(z)
     return {
         "levels": int(default_levels(field.shape)),
-        "delta_d": float(default_delta_d(field)),
-        "tau": float(default_tau(field)),
+        "delta_d": float(max(DELTA_D_FRACTION * span, floor)),
+        "tau": float(max(TAU_FRACTION * span, floor)),
     }
 
 
@@ -278,6 +294,47 @@ def _extend(x: np.ndarray, axis: int, before: int, after: int) -> np.ndarray:
     return np.ascontiguousarray(np.moveaxis(y, 1, axis))
 
 
+def _extend_into(x: np.ndarray, axis: int, before: int, after: int, K: int = 4) -> np.ndarray:
+    """:func:`_extend` written into one array allocated once (``_extend`` makes three
+    of the padded size on the way): the same numbers. Each edge slope is computed
+    on an operand laid out as ``_extend``'s (a view of the input first, then
+    contiguous or reversed runs), so numpy takes the same product routine."""
+    n = x.shape[axis]
+    shape = list(x.shape)
+    shape[axis] = before + n + after
+    out = np.empty(shape)
+    y = np.moveaxis(x, axis, 1)
+    o = np.moveaxis(out, axis, 1)
+    o[:, before:before + n] = y
+    lo, hi = before, before + n  # o[:, lo:hi] holds the array extended so far
+    width = after
+    while width > 0:
+        length = hi - lo
+        w = min(width, length)
+        k = min(K, length)
+        src = y if hi == before + n else np.ascontiguousarray(o[:, hi - k:hi])
+        c = o[:, hi - 1] + 0.5 * _edge_slope(src, K)
+        o[:, hi:hi + w] = 2.0 * c[:, None] - o[:, hi - w:hi][:, ::-1]
+        hi += w
+        width -= w
+    width = before
+    while width > 0:
+        length = hi - lo
+        w = min(width, length)
+        k = min(K, length)
+        if lo < before:  # a run this loop made: contiguous in _extend's reversed frame
+            src = np.ascontiguousarray(o[:, lo:lo + k][:, ::-1])
+        elif after > 0:  # the first run reversed: a reversed contiguous array
+            src = np.ascontiguousarray(o[:, lo:lo + k])[:, ::-1]
+        else:  # the input itself, reversed
+            src = y[:, ::-1]
+        c = o[:, lo] + 0.5 * _edge_slope(src, K)
+        o[:, lo - w:lo] = (2.0 * c[:, None] - o[:, lo:lo + w])[:, ::-1]
+        lo -= w
+        width -= w
+    return out
+
+
 def _pad(z: np.ndarray, M: int, k: int):
     """Pad each axis to (n_squares + 2k)·2^M samples, P = k·2^M before the raster
     and the rest after, by half-sample point reflection (:func:`_extend_high`).
@@ -288,7 +345,14 @@ def _pad(z: np.ndarray, M: int, k: int):
     for ax in (1, 0):
         n = x.shape[ax]
         L = (_n_squares(n, M) + 2 * k) * S
-        x = _extend(x, ax, P, L - P - n)
+        after = L - P - n
+        # _extend_into gives _extend's numbers when each side takes one reflection (a
+        # repeated one computes its slope on a differently laid out run): the rasters
+        # whose padding costs memory
+        if P <= n + after and after <= n:
+            x = _extend_into(x, ax, P, after)
+        else:
+            x = _extend(x, ax, P, after)
     return x, P
 
 
@@ -345,14 +409,28 @@ def _resample(arr: np.ndarray, axis: int, t: float, start: int, count: int) -> n
     return np.where(np.abs(b) > np.abs(a), b, a)
 
 
-def _decompose(x: np.ndarray, w: pywt.Wavelet, M: int, P: int, shape, layout: _Layout):
-    """Level-by-level dwt2 of the padded array; per level (d1, d2, d3) raw,
-    placed on the level-m squares of the original raster."""
+def _dwt2_owned(held: list, w: pywt.Wavelet):
+    """pywt.dwt2 of ``held[0]`` (rows first, then columns: dwtn's order, so the same
+    numbers), dropping the input and each half-way band as soon as it is used: the
+    peak is twice the input instead of three times (``held`` is emptied, so the
+    caller's reference goes too)."""
+    lo, hi = pywt.dwt(held.pop(), w, mode=MODE, axis=0)
+    cA, cV = pywt.dwt(lo, w, mode=MODE, axis=1)
+    del lo
+    cH, cD = pywt.dwt(hi, w, mode=MODE, axis=1)
+    return cA, (cH, cV, cD)
+
+
+def _decompose(held: list, w: pywt.Wavelet, M: int, P: int, shape, layout: _Layout):
+    """Level-by-level dwt2 of the padded array ``held[0]`` (taken out of the list, so
+    it is freed after the first level); per level (d1, d2, d3) raw, placed on the
+    level-m squares of the original raster."""
     rows, cols = shape
     out = {}
-    a = x
     for m in range(1, M + 1):
-        a, (cH, cV, cD) = pywt.dwt2(a, w, mode=MODE)
+        a, (cH, cV, cD) = _dwt2_owned(held, w)
+        held.append(a)
+        del a
         q = P >> m
         ny, nx = _n_squares(rows, m), _n_squares(cols, m)
         tl, th = layout.t_lo[m], layout.t_hi[m]
@@ -364,7 +442,9 @@ def _decompose(x: np.ndarray, w: pywt.Wavelet, M: int, P: int, shape, layout: _L
         d1 = place(cV, tl, th)  # ψ along x (axis 1), φ along y
         d2 = place(cH, th, tl)  # φ along x, ψ along y
         d3 = place(cD, th, th)
+        del cH, cV, cD
         out[m] = (d1, d2, d3)
+    held.clear()
     return out
 
 
@@ -500,6 +580,9 @@ class Analysis:
 def _prepared(field: HeightField):
     z = np.asarray(field.z, dtype=np.float64)
     valid = np.asarray(field.valid, dtype=bool) & np.isfinite(z)
+    if valid.all():  # the same numbers without the masked copies
+        mean = float(z.ravel().mean())
+        return z - mean, valid, mean
     mean = float(z[valid].mean()) if valid.any() else 0.0
     x = fill_invalid(np.where(valid, z - mean, 0.0), valid)
     return x, valid, mean
@@ -527,7 +610,10 @@ def analyse(field: HeightField, levels: int | None = None, wavelet: str | None =
     for wl in (w, pywt.Wavelet(THETA_WAVELET)):
         k = _margin_squares(wl)
         xp, P = _pad(x, M, k)
-        out[wl.name] = (_decompose(xp, wl, M, P, (rows, cols), _Layout(wl.name, M)), P)
+        held = [xp]
+        del xp
+        out[wl.name] = (_decompose(held, wl, M, P, (rows, cols), _Layout(wl.name, M)), P)
+    del x
 
     raw, P = out[w.name]
     d1, d2, d3 = {}, {}, {}
