@@ -434,10 +434,10 @@ def orient_faces(faces, frame_or_mirrored) -> np.ndarray:
     """Faces CCW in (col, −row) → faces CCW seen from above in the output frame:
     reversed winding (a, c, b) when the frame is mirrored, else a copy."""
     mirrored = getattr(frame_or_mirrored, "mirrored", frame_or_mirrored)
-    f = np.array(faces, dtype=np.int64, copy=True).reshape(-1, 3)
+    f = np.asarray(faces).reshape(-1, 3)
     if mirrored:
-        f = f[:, [0, 2, 1]]
-    return f
+        return f[:, [0, 2, 1]].astype(np.int64, copy=False)  # the indexing copies
+    return np.array(f, dtype=np.int64, copy=True)
 
 
 def mesh_positions(frame: Frame, vertices, z) -> np.ndarray:
@@ -446,7 +446,7 @@ def mesh_positions(frame: Frame, vertices, z) -> np.ndarray:
     v = np.asarray(vertices, dtype=np.int64).reshape(-1, 2)
     x, y = frame.xy(v[:, 0], v[:, 1])
     h = np.asarray(z, dtype=np.float64)[v[:, 0], v[:, 1]]
-    return np.column_stack([x, y, h]).astype(np.float64)
+    return np.column_stack([x, y, h]).astype(np.float64, copy=False)
 
 
 def tile_georeferencing(tile, rows: int, cols: int):

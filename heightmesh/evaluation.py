@@ -470,8 +470,9 @@ def _field_arrays(field) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
-    verts = np.ascontiguousarray(np.asarray(mesh.vertices).reshape(-1, 2).astype(np.int64))
-    faces = np.ascontiguousarray(np.asarray(mesh.faces).reshape(-1, 3).astype(np.int64))
+    # (no copy of arrays that are int64 already: the final mesh's are)
+    verts = np.ascontiguousarray(np.asarray(mesh.vertices).reshape(-1, 2).astype(np.int64, copy=False))
+    faces = np.ascontiguousarray(np.asarray(mesh.faces).reshape(-1, 3).astype(np.int64, copy=False))
     if len(faces) and (faces.min() < 0 or faces.max() >= len(verts)):
         raise ValueError("mesh faces index vertices out of range")
     return verts, faces

@@ -64,7 +64,7 @@ def _check_mesh(positions, faces, normals=None):
     if f.size and not np.issubdtype(f.dtype, np.integer):
         if not np.all(np.equal(np.mod(f, 1), 0)):
             raise ValueError("faces must hold integer vertex indices")
-    f = f.astype(np.int64)
+    f = f.astype(np.int64, copy=False)
     if f.size and (f.min() < 0 or f.max() >= len(p)):
         raise ValueError(
             f"face indices must lie in [0, {len(p) - 1}], found {int(f.min())}..{int(f.max())}"
@@ -393,7 +393,8 @@ def encode_ply(positions, faces, *, normals=None, ascii=False, crs=None,
     face = np.empty(len(f), dtype=[("n", "u1"), ("v", "<u4", (3,))])
     face["n"] = 3
     face["v"] = f
-    return header + vert.tobytes() + face.tobytes()
+    # one copy into the file's bytes (concatenating the parts made two more of them)
+    return b"".join((header, vert.view(np.uint8), face.view(np.uint8)))
 
 
 # --------------------------------------------------------------------------- OBJ
