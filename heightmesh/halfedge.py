@@ -911,6 +911,12 @@ class HalfEdgeMesh:
             self.terr = _extend(self.terr, new_t)
             self.free = _extend(self.free, new_t)
 
+    def drop_errors(self) -> None:
+        """Free the per-slot triangle errors and the free list (12 bytes a slot) when
+        only the topology is needed any more: before the export of the final mesh."""
+        self.terr = np.zeros(0)
+        self.free = np.zeros(0, np.int32)
+
     def rescan(self, bound: float) -> None:
         """Make the cached errors exact against a new ``bound``."""
         self.bound = float(bound)

@@ -106,6 +106,10 @@ def mesh_whole(job: Job, opts, *, read_kw, crs, region, run_check) -> Made:
                             max_error=opts.max_error if not result.capped else None,
                             bound_mask=result.region)
         faults += check_arrays(placed.positions, placed.faces)
+    if not job.report_png:
+        # the error at every sample (and the heights it was measured on) is only drawn;
+        # the report's figures are in the summary already: freed before the writing
+        result.errors = None
     return Made(result=result, frame=frame, placed=placed, faults=faults, t_read=t_read)
 
 

@@ -387,6 +387,7 @@ def mesh(
     capped = False
     if used.max_triangles is not None and hm.triangles > used.max_triangles:
         capped = _cap(hm, used, log, in_region, warnings)
+    hm.drop_errors()  # the export needs the topology only
     final = hm.export()  # canonical already
     log.hm = hm = None  # the mesh under edit is freed before the final evaluation
     t_mesh = time.perf_counter() - t_mesh
