@@ -658,7 +658,7 @@ def _tri_sse(z, ncols, TI, VI, t):
     return n, ss
 
 
-@kernel
+@helper
 def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt):
     """(samples, sum of squared errors) of the live mesh, each sample counted once,
     from per-triangle sums kept in ``sse``/``scnt`` for the vertices in ``key``:
@@ -684,13 +684,35 @@ def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt):
     return n, ss
 
 
-@kernel
+@helper
 def _exact_error(z, ncols, TI, VI, t):
     a = TI[t, 0]
     b = TI[t, 1]
     c = TI[t, 2]
     return exact_scan(z, z, ncols, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
                       VI[c, VC])[0]
+
+
+@kernel
+def _level_stats(z, ncols, TI, VI, cnt, key, sse, scnt, terr, near, every):
+    """(samples, sum of squares, largest error) of the live mesh: :func:`_level_sse`,
+    then the evaluator's scan of the triangles that can hold the largest error: every
+    one (``every``), or those whose cached error is within ``near`` of the largest
+    cached one (each is within delta of the evaluator's)."""
+    n, ss = _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt)
+    best = 0.0
+    if n == 0:
+        return n, ss, best
+    top = -np.inf
+    for t in range(cnt[NT]):
+        if TI[t, TA] >= 0 and terr[t] > top:
+            top = terr[t]
+    for t in range(cnt[NT]):
+        if TI[t, TA] >= 0 and (every or terr[t] >= top - near):
+            e = _exact_error(z, ncols, TI, VI, t)
+            if e > best:
+                best = e
+    return n, ss, best
 
 
 @kernel
@@ -863,19 +885,12 @@ class HalfEdgeMesh:
                 sse[:old] = memo["sse"]
                 scnt[:old] = memo["scnt"]
             memo.update(cap=cap, key=key, sse=sse, scnt=scnt)
-        n, ss = _level_sse(self.z, self.ncols, self.TI, self.VI, self.cnt, memo["key"],
-                           memo["sse"], memo["scnt"])
-        best = 0.0
-        live = self.live()
-        if n and len(live):
-            if self.zs is self.z:
-                # each cached triangle error is within delta of the evaluator's, so
-                # only triangles near the largest can hold the largest
-                te = self.terr[live]
-                top = live[te >= te.max() - 2.0 * self.delta]
-            else:
-                top = live
-            best = max(_exact_error(self.z, self.ncols, self.TI, self.VI, int(t)) for t in top)
+        # each cached triangle error is within delta of the evaluator's, so only
+        # triangles near the largest can hold the largest (with a region the cached
+        # errors count part of the samples: all of them are scanned)
+        n, ss, best = _level_stats(self.z, self.ncols, self.TI, self.VI, self.cnt, memo["key"],
+                                   memo["sse"], memo["scnt"], self.terr, 2.0 * self.delta,
+                                   self.zs is not self.z)
         return {"vertices": self.vertices, "triangles": self.triangles,
                 "max_error": float(best) if n else 0.0,
                 "rms_error": float(np.sqrt(ss / n)) if n else 0.0}
