@@ -324,12 +324,15 @@ def _rasterise_float(cr, h, faces, rows, cols, tol, interp, covered):
 
 
 @kernel
-def _summary_kernel(interp, covered, z, valid):
+def _summary_kernel(interp, covered, z, valid, all_valid):
     """One pass over the grid: error statistics and sample counts.
 
     Sums run per row, then over rows, to keep the rounding small on big grids.
+    ``all_valid``: every sample is valid, so each is a corner of a valid cell when
+    the grid has two rows and two columns (no look at the neighbours).
     """
     rows, cols = z.shape
+    every_meshable = all_valid and rows >= 2 and cols >= 2
     n = 0
     best = -1.0
     br = -1
@@ -353,15 +356,16 @@ def _summary_kernel(interp, covered, z, valid):
             if not cv:
                 unmeshed += 1
             # meshable: a corner of at least one valid cell
-            ok = False
-            for dr in (-1, 0):
-                for dc in (-1, 0):
-                    r0 = r + dr
-                    c0 = c + dc
-                    if r0 >= 0 and c0 >= 0 and r0 + 1 < rows and c0 + 1 < cols:
-                        if (valid[r0, c0] and valid[r0 + 1, c0] and valid[r0, c0 + 1]
-                                and valid[r0 + 1, c0 + 1]):
-                            ok = True
+            ok = every_meshable
+            if not ok:
+                for dr in (-1, 0):
+                    for dc in (-1, 0):
+                        r0 = r + dr
+                        c0 = c + dc
+                        if r0 >= 0 and c0 >= 0 and r0 + 1 < rows and c0 + 1 < cols:
+                            if (valid[r0, c0] and valid[r0 + 1, c0] and valid[r0, c0 + 1]
+                                    and valid[r0 + 1, c0 + 1]):
+                                ok = True
             if ok:
                 meshable += 1
                 if cv:
@@ -434,7 +438,7 @@ class ErrorMap:
             np.ascontiguousarray(self.interp, dtype=np.float64),
             np.ascontiguousarray(self.covered, dtype=np.bool_),
             np.ascontiguousarray(self.z, dtype=np.float64),
-            np.ascontiguousarray(self.valid, dtype=np.bool_))
+            np.ascontiguousarray(self.valid, dtype=np.bool_), bool(np.all(self.valid)))
         out: dict[str, Any] = {}
         if n:
             out["max_error"] = float(best)
