@@ -93,7 +93,10 @@ def mesh_whole(job: Job, opts, *, read_kw, crs, region, run_check) -> Made:
     t0 = time.perf_counter()
     field, mask = read_job_input(job.input, opts, read_kw, crs, region)
     t_read = time.perf_counter() - t0
-    result = mesh(field, opts, region=mask, keep_levels=bool(job.emit_levels or job.report_png))
+    # the field is this job's own: the run may re-centre its heights in place (and puts
+    # them back) unless the picture needs the per-sample error map
+    result = mesh(field, opts, region=mask, keep_levels=bool(job.emit_levels or job.report_png),
+                  release_input=not job.report_png)
     frame = frame_for(job.input, result.field, crs)
     extras = {"triangles": result.mesh.n_triangles, "max_error": result.summary["max_error"]}
     placed = PlacedMesh.of(result.field.z, result.mesh, frame, extras)
@@ -106,10 +109,6 @@ def mesh_whole(job: Job, opts, *, read_kw, crs, region, run_check) -> Made:
                             max_error=opts.max_error if not result.capped else None,
                             bound_mask=result.region)
         faults += check_arrays(placed.positions, placed.faces)
-    if not job.report_png:
-        # the error at every sample (and the heights it was measured on) is only drawn;
-        # the report's figures are in the summary already: freed before the writing
-        result.errors = None
     return Made(result=result, frame=frame, placed=placed, faults=faults, t_read=t_read)
 
 

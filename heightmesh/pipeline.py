@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field as dc_field
+from dataclasses import asdict, dataclass, field as dc_field, replace
 from typing import Any
 
 import numpy as np
@@ -98,6 +98,7 @@ class Analysed:
     wavelets: Any  # heightmesh.wavelets.Analysis
     suggested: dict[str, Any]
     denoise: bool
+    in_place: bool = False  # ``centred`` shares the input's array, shifted in place
 
     def fits(self, field: HeightField, opts: MeshOptions) -> None:
         """Raise ValueError unless this analysis is the one ``mesh(field, opts)`` would make."""
@@ -113,12 +114,22 @@ class Analysed:
 
 
 def analyse(field: HeightField, *, levels: int | None = None, wavelet: str | None = None,
-            denoise: bool = False) -> Analysed:
-    """Re-centre (and de-noise) ``field`` and run the wavelet analysis, once."""
+            denoise: bool = False, in_place: bool = False) -> Analysed:
+    """Re-centre (and de-noise) ``field`` and run the wavelet analysis, once.
+
+    ``in_place``: the heights are re-centred in the input's own array when adding the
+    offset back gives every height exactly (one array instead of two); the caller
+    must put them back with :func:`restore` (``mesh(release_input=True)`` does).
+    """
     from . import wavelets
 
     offset = _offset(field)
-    centred = _shifted(field, -offset)
+    shifted_in_place = bool(in_place and not denoise and _round_trips(field.z, offset))
+    if shifted_in_place:
+        field.z -= offset  # the same numbers as field.z + (-offset)
+        centred = replace(field, warnings=list(field.warnings), meta=dict(field.meta))
+    else:
+        centred = _shifted(field, -offset)
     original = None
     if denoise:
         original = field
@@ -128,7 +139,27 @@ def analyse(field: HeightField, *, levels: int | None = None, wavelet: str | Non
         # the mesh carries the input's own heights (no copy), the de-noised ones with denoise
         work=_shifted(centred, offset) if denoise else field, original=original,
         wavelets=wavelets.analyse(centred, levels=levels, wavelet=wavelet),
-        suggested=wavelets.suggest(centred), denoise=bool(denoise))
+        suggested=wavelets.suggest(centred), denoise=bool(denoise),
+        in_place=shifted_in_place)
+
+
+def restore(prep: Analysed) -> None:
+    """Undo :func:`analyse`'s in-place re-centring: the input's heights, exactly."""
+    if prep.in_place:
+        prep.work.z += prep.offset
+        prep.in_place = False
+
+
+def _round_trips(z: np.ndarray, offset: float, rows: int = 256) -> bool:
+    """Whether (z - offset) + offset gives back every height (NaN included), checked
+    a block of rows at a time (no array of the raster's size)."""
+    if offset == 0.0:
+        return True
+    for r in range(0, z.shape[0], rows):
+        block = z[r:r + rows]
+        if not np.array_equal((block - offset) + offset, block, equal_nan=True):
+            return False
+    return True
 
 
 def _pixel_size(field: HeightField) -> tuple[float, float]:
@@ -320,6 +351,7 @@ def mesh(
     keep_levels: bool = False,
     analysis: Analysed | None = None,
     seed=None,
+    release_input: bool = False,
     **kw,
 ) -> MeshResult:
     """Mesh a height field with the wavelet-guided hierarchical method.
@@ -341,9 +373,12 @@ def mesh(
         right after the template mesh is loaded, before the level loop; the tiled meshing
         puts its shared border vertices there and marks them ``fixed``
         (:func:`heightmesh.tiling.seed_borders`).
+    release_input : bool
+        The caller hands ``field`` over for the run (``heightmesh mesh`` does): its
+        heights are re-centred in place while the mesh is made (one array of heights
+        instead of two, where that is exact) and put back exactly before returning;
+        the result then carries no per-sample error map (``errors`` is None).
     """
-    from .refine import refine_levels
-
     opts = MeshOptions(**asdict(options)) if options is not None else MeshOptions()
     for k, v in kw.items():
         if not hasattr(opts, k):
@@ -353,9 +388,26 @@ def mesh(
     t_start = time.perf_counter()
     own_analysis = analysis is None
     if own_analysis:
-        analysis = analyse(field, levels=opts.levels, wavelet=opts.wavelet, denoise=opts.denoise)
+        analysis = analyse(field, levels=opts.levels, wavelet=opts.wavelet, denoise=opts.denoise,
+                           in_place=release_input)
     else:
         analysis.fits(field, opts)
+    undo = (analysis.work, analysis.offset) if analysis.in_place else None
+    held = [analysis]  # handed over, so the run can free the wavelet analysis
+    del analysis
+    try:
+        return _mesh(field, opts, held, own_analysis, t_start, region, keep_levels, seed,
+                     release_input)
+    finally:
+        if undo is not None:
+            undo[0].z += undo[1]  # restore(): the input's heights, exactly
+
+
+def _mesh(field, opts, held, own_analysis, t_start, region, keep_levels, seed,
+          release_input) -> MeshResult:
+    from .refine import refine_levels
+
+    analysis = held.pop()
     t_analyse = time.perf_counter() - t_start
     used = _resolve(opts, analysis)
     warnings: list[str] = list(field.warnings)
@@ -374,8 +426,6 @@ def mesh(
                   region_flat=region_flat, record=log)
     log.memo = {}  # kept only between levels: the completion remakes most triangles
     if own_analysis:  # the levels were its last use: free it for the completion
-        from dataclasses import replace
-
         analysis = replace(analysis, wavelets=None)
     if used.max_error is not None:
         _complete(hm, used, log)
@@ -393,6 +443,8 @@ def mesh(
     t_mesh = time.perf_counter() - t_mesh
 
     emap, summary = _summary(final, analysis, region)
+    if release_input:
+        emap = None  # its heights are the centred ones, about to be shifted back
     log.settle(summary)
     seconds = {"analyse": t_analyse, "mesh": t_mesh, "total": time.perf_counter() - t_start}
     return MeshResult(
@@ -402,8 +454,6 @@ def mesh(
 
 
 def _shifted(field: HeightField, dz: float) -> HeightField:
-    from dataclasses import replace
-
     return replace(field, z=field.z + dz, warnings=list(field.warnings), meta=dict(field.meta))
 
 
