@@ -633,6 +633,16 @@ def _gdal_name(path):
     return f"{stand_dir}/{stand_stem}{stand_ext}", opener
 
 
+def _block_cache(window) -> dict:
+    """GDAL's block cache for a read: small for a whole raster, read block by block once
+    (a big cache's blocks stayed as process memory after the read: 67 MB of a 4097²
+    float32 GeoTIFF); GDAL's own for windows, which may share blocks, or when the user
+    sets GDAL_CACHEMAX."""
+    if window is not None or "GDAL_CACHEMAX" in os.environ:
+        return {}
+    return {"GDAL_CACHEMAX": 16}  # MB
+
+
 def _raster_read(path, label, *, band, encoding, max_bytes, for_mask=False, window=None,
                  header_only=False):
     """Read one band (or decode RGB) with rasterio. Returns a dict of raw results."""
@@ -651,7 +661,7 @@ def _raster_read(path, label, *, band, encoding, max_bytes, for_mask=False, wind
     with _warnings.catch_warnings(record=True) as caught:
         _warnings.simplefilter("always")
         try:
-            with rasterio.Env(GTIFF_POINT_GEO_IGNORE=False):
+            with rasterio.Env(GTIFF_POINT_GEO_IGNORE=False, **_block_cache(window)):
                 name, opener = _gdal_name(path)
                 try:
                     # GDAL may use this one driver and no other (not VRT, WMS, ...)
