@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -91,7 +90,6 @@ def cluster(tmp_path):
                  "--host", "127.0.0.1", "--name", f"w{k}", "--local-directory",
                  str(tmp_path / f"w{k}")],
                 stdout=open(logs / f"w{k}.log", "w"), stderr=subprocess.STDOUT))
-        from distributed import Client
 
         _wait_for(lambda: _workers(addr) == 2, "two workers to join")
         yield addr, procs
@@ -217,3 +215,49 @@ def test_ctrl_c_during_a_tileset_run_leaves_no_tileset_and_resume_finishes(raste
     assert (fresh / "tileset.json").read_bytes() == (out / "tileset.json").read_bytes()
     assert _strip(json.loads((fresh / "manifest.json").read_text())) == \
         _strip(json.loads((out / "manifest.json").read_text()))
+
+
+def test_a_tileset_on_an_external_cluster_is_the_local_one(raster, tmp_path, cluster):
+    """tiles --tileset reached through --scheduler (the pyramid's task graph passes
+    futures between tasks): every content file, tileset.json and the manifest are the
+    bytes a local cluster of one worker writes."""
+    addr, _ = cluster
+    args = [*ARGS, "--tileset"]
+    ext, local = tmp_path / "ext", tmp_path / "local"
+    r = subprocess.run(HM + ["tiles", str(raster), *args, "--out-dir", str(ext),
+                             "--scheduler", addr, "-q"], capture_output=True, text=True,
+                       timeout=WAIT)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run(HM + ["tiles", str(raster), *args, "--out-dir", str(local),
+                             "--workers", "1", "-q"], capture_output=True, text=True,
+                       timeout=WAIT)
+    assert r.returncode == 0, r.stderr
+    got = _digest(ext)
+    assert any(k.startswith("tileset/") for k in got) and got == _digest(local)
+    ts = json.loads((ext / "tileset.json").read_text())
+    assert ts["asset"]["version"] == "1.1"
+    assert (ext / "tileset.json").read_bytes() == (local / "tileset.json").read_bytes()
+    assert _strip(json.loads((ext / "manifest.json").read_text())) == \
+        _strip(json.loads((local / "manifest.json").read_text()))
+    assert not list(ext.rglob("*.tmp"))
+
+
+def test_a_cluster_already_on_the_dashboard_port_draws_no_warning(tmp_path):
+    """Another Dask cluster (a notebook's) on :8787: our local cluster serves no dashboard
+    and its scheduler's HTTP server takes a free port, so `-q` stays quiet."""
+    tif = write_tif(tmp_path / "small.tif", terrain(130, 130, seed=5).astype(np.float32))
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen()
+    except OSError:
+        pass  # already held by some other cluster: the same situation
+    try:
+        r = subprocess.run(HM + ["tiles", str(tif), "--max-error", "1", "--tile-size", "64",
+                                 "--out-dir", str(tmp_path / "t"), "--workers", "1", "-q"],
+                           capture_output=True, text=True, timeout=WAIT)
+    finally:
+        holder.close()
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""
+    assert json.loads((tmp_path / "t" / "manifest.json").read_text())["max_error"] <= 1
