@@ -425,6 +425,7 @@ def _mesh(field, opts, held, own_analysis, t_start, region, keep_levels, seed,
     refine_levels(hm, analysis.wavelets, used, delta_d=used.delta_d, tau=used.tau,
                   region_flat=region_flat, record=log)
     log.memo = {}  # kept only between levels: the completion remakes most triangles
+    region_flat = None  # (a byte per sample) only the level split reads it
     if own_analysis:  # the levels were its last use: free it for the completion
         analysis = replace(analysis, wavelets=None)
     if used.max_error is not None:
