@@ -124,7 +124,10 @@ def analyse(field: HeightField, *, levels: int | None = None, wavelet: str | Non
     from . import wavelets
 
     offset = _offset(field)
-    shifted_in_place = bool(in_place and not denoise and _round_trips(field.z, offset))
+    z = field.z
+    shifted_in_place = bool(in_place and not denoise and isinstance(z, np.ndarray)
+                            and z.dtype == np.float64 and z.flags.writeable
+                            and _round_trips(z, offset))
     if shifted_in_place:
         field.z -= offset  # the same numbers as field.z + (-offset)
         centred = replace(field, warnings=list(field.warnings), meta=dict(field.meta))

@@ -76,3 +76,25 @@ def test_write_needs_a_known_format(tmp_path):
     result = heightmesh.mesh(field, max_error=1.0)
     with pytest.raises(ValueError):
         heightmesh.write(result, tmp_path / "box.stl")
+
+
+def test_release_input_gives_the_same_mesh_and_the_input_back():
+    """mesh(release_input=True) re-centres the heights in the input's array for the run
+    and puts them back bit for bit; the mesh is the one mesh() makes without it."""
+    rng = np.random.default_rng(7)
+    z = np.cumsum(rng.normal(size=(60, 70)), axis=1) * 3.0 + 1234.56789
+    z[5:9, 10:14] = np.nan  # nodata
+    kept = heightmesh.HeightField.from_array(z.copy())
+    given = heightmesh.HeightField.from_array(z.copy())
+    before = given.z.copy()
+    probe = heightmesh.HeightField.from_array(z.copy())
+    assert heightmesh.pipeline.analyse(probe, in_place=True).in_place  # the path under test
+    plain = heightmesh.mesh(kept, max_error=0.5)
+    handed = heightmesh.mesh(given, max_error=0.5, release_input=True)
+    assert given.z.tobytes() == before.tobytes()
+    assert handed.field is given
+    assert handed.errors is None and plain.errors is not None
+    np.testing.assert_array_equal(handed.mesh.vertices, plain.mesh.vertices)
+    np.testing.assert_array_equal(handed.mesh.faces, plain.mesh.faces)
+    assert handed.summary == plain.summary
+    assert_mesh_ok(handed.mesh, given, max_error=0.5)

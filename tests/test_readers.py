@@ -873,3 +873,19 @@ def test_cell_size_on_a_georeferenced_raster_warns(tmp_path):
     assert not any("cell-size" in w for w in R.read(p).warnings)
     g = put(tmp_path, "plain.pgm", pgm_bytes([[1, 2], [3, 4]], 255))
     assert not any("cell-size" in w for w in R.read(g, cell_size=30.0).warnings)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 65535), min_size=1, max_size=60), st.data())
+def test_p2_samples_any_spacing_and_leading_zeros(values, data):
+    """The array-based P2 parser reads what int() reads, whatever whitespace runs
+    separate the samples and however many leading zeros they carry."""
+    seps = data.draw(st.lists(st.text(alphabet=" \t\n\x0b\x0c\r", min_size=1, max_size=3),
+                              min_size=len(values), max_size=len(values)))
+    zeros = data.draw(st.lists(st.integers(0, 3), min_size=len(values), max_size=len(values)))
+    body = b"".join(s.encode() + b"0" * z + str(v).encode()
+                    for s, z, v in zip(seps, zeros, values))
+    samples, info = R.parse_pgm(b"P2 %d 1 65535\n" % len(values) + body + b"\n")
+    assert samples.shape == (1, len(values))
+    np.testing.assert_array_equal(samples[0], np.array(values))
+    assert info["warnings"] == []
