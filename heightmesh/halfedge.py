@@ -659,10 +659,11 @@ def _tri_sse(z, ncols, TI, VI, t):
 
 
 @helper
-def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt):
+def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt, emax):
     """(samples, sum of squared errors) of the live mesh, each sample counted once,
     from per-triangle sums kept in ``sse``/``scnt`` for the vertices in ``key``:
-    a triangle made since the last call is scanned, the others are read back."""
+    a triangle made since the last call is scanned, the others are read back (and
+    its exact largest error in ``emax``, once known, stays valid: -1 = not known)."""
     n = np.int64(0)
     ss = 0.0
     for t in range(cnt[NT]):
@@ -676,6 +677,7 @@ def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt):
             key[t, 2] = TI[t, 2]
             scnt[t] = m
             sse[t] = q
+            emax[t] = -1.0
         n += scnt[t]
         ss += sse[t]
     for v in range(cnt[NV]):
@@ -694,12 +696,14 @@ def _exact_error(z, ncols, TI, VI, t):
 
 
 @kernel
-def _level_stats(z, ncols, TI, VI, cnt, key, sse, scnt, terr, near, every):
+def _level_stats(z, ncols, TI, VI, cnt, key, sse, scnt, emax, terr, near, every):
     """(samples, sum of squares, largest error) of the live mesh: :func:`_level_sse`,
     then the evaluator's scan of the triangles that can hold the largest error: every
     one (``every``), or those whose cached error is within ``near`` of the largest
-    cached one (each is within delta of the evaluator's)."""
-    n, ss = _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt)
+    cached one (each is within delta of the evaluator's). A triangle unchanged since
+    the last call keeps its exact error (``emax``): on a flat raster every triangle
+    is near the largest, and was scanned again at every level."""
+    n, ss = _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt, emax)
     best = 0.0
     if n == 0:
         return n, ss, best
@@ -709,7 +713,10 @@ def _level_stats(z, ncols, TI, VI, cnt, key, sse, scnt, terr, near, every):
             top = terr[t]
     for t in range(cnt[NT]):
         if TI[t, TA] >= 0 and (every or terr[t] >= top - near):
-            e = _exact_error(z, ncols, TI, VI, t)
+            e = emax[t]
+            if e < 0.0:
+                e = _exact_error(z, ncols, TI, VI, t)
+                emax[t] = e
             if e > best:
                 best = e
     return n, ss, best
@@ -879,17 +886,20 @@ class HalfEdgeMesh:
             key = np.full((cap, 3), -1, np.int32)
             sse = np.zeros(cap)
             scnt = np.zeros(cap, np.int32)
+            emax = np.full(cap, -1.0)
             if memo:
                 old = memo["cap"]
                 key[:old] = memo["key"]
                 sse[:old] = memo["sse"]
                 scnt[:old] = memo["scnt"]
-            memo.update(cap=cap, key=key, sse=sse, scnt=scnt)
+                emax[:old] = memo["emax"]
+            memo.update(cap=cap, key=key, sse=sse, scnt=scnt, emax=emax)
         # each cached triangle error is within delta of the evaluator's, so only
         # triangles near the largest can hold the largest (with a region the cached
         # errors count part of the samples: all of them are scanned)
         n, ss, best = _level_stats(self.z, self.ncols, self.TI, self.VI, self.cnt, memo["key"],
-                                   memo["sse"], memo["scnt"], self.terr, 2.0 * self.delta,
+                                   memo["sse"], memo["scnt"], memo["emax"], self.terr,
+                                   2.0 * self.delta,
                                    self.zs is not self.z)
         return {"vertices": self.vertices, "triangles": self.triangles,
                 "max_error": float(best) if n else 0.0,
