@@ -658,11 +658,12 @@ def _tri_sse(z, ncols, TI, VI, t):
     return n, ss
 
 
-@kernel
-def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt):
+@helper
+def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt, emax):
     """(samples, sum of squared errors) of the live mesh, each sample counted once,
     from per-triangle sums kept in ``sse``/``scnt`` for the vertices in ``key``:
-    a triangle made since the last call is scanned, the others are read back."""
+    a triangle made since the last call is scanned, the others are read back (and
+    its exact largest error in ``emax``, once known, stays valid: -1 = not known)."""
     n = np.int64(0)
     ss = 0.0
     for t in range(cnt[NT]):
@@ -676,6 +677,7 @@ def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt):
             key[t, 2] = TI[t, 2]
             scnt[t] = m
             sse[t] = q
+            emax[t] = -1.0
         n += scnt[t]
         ss += sse[t]
     for v in range(cnt[NV]):
@@ -684,13 +686,40 @@ def _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt):
     return n, ss
 
 
-@kernel
+@helper
 def _exact_error(z, ncols, TI, VI, t):
     a = TI[t, 0]
     b = TI[t, 1]
     c = TI[t, 2]
     return exact_scan(z, z, ncols, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
                       VI[c, VC])[0]
+
+
+@kernel
+def _level_stats(z, ncols, TI, VI, cnt, key, sse, scnt, emax, terr, near, every):
+    """(samples, sum of squares, largest error) of the live mesh: :func:`_level_sse`,
+    then the evaluator's scan of the triangles that can hold the largest error: every
+    one (``every``), or those whose cached error is within ``near`` of the largest
+    cached one (each is within delta of the evaluator's). A triangle unchanged since
+    the last call keeps its exact error (``emax``): on a flat raster every triangle
+    is near the largest, and was scanned again at every level."""
+    n, ss = _level_sse(z, ncols, TI, VI, cnt, key, sse, scnt, emax)
+    best = 0.0
+    if n == 0:
+        return n, ss, best
+    top = -np.inf
+    for t in range(cnt[NT]):
+        if TI[t, TA] >= 0 and terr[t] > top:
+            top = terr[t]
+    for t in range(cnt[NT]):
+        if TI[t, TA] >= 0 and (every or terr[t] >= top - near):
+            e = emax[t]
+            if e < 0.0:
+                e = _exact_error(z, ncols, TI, VI, t)
+                emax[t] = e
+            if e > best:
+                best = e
+    return n, ss, best
 
 
 @kernel
@@ -857,25 +886,21 @@ class HalfEdgeMesh:
             key = np.full((cap, 3), -1, np.int32)
             sse = np.zeros(cap)
             scnt = np.zeros(cap, np.int32)
+            emax = np.full(cap, -1.0)
             if memo:
                 old = memo["cap"]
                 key[:old] = memo["key"]
                 sse[:old] = memo["sse"]
                 scnt[:old] = memo["scnt"]
-            memo.update(cap=cap, key=key, sse=sse, scnt=scnt)
-        n, ss = _level_sse(self.z, self.ncols, self.TI, self.VI, self.cnt, memo["key"],
-                           memo["sse"], memo["scnt"])
-        best = 0.0
-        live = self.live()
-        if n and len(live):
-            if self.zs is self.z:
-                # each cached triangle error is within delta of the evaluator's, so
-                # only triangles near the largest can hold the largest
-                te = self.terr[live]
-                top = live[te >= te.max() - 2.0 * self.delta]
-            else:
-                top = live
-            best = max(_exact_error(self.z, self.ncols, self.TI, self.VI, int(t)) for t in top)
+                emax[:old] = memo["emax"]
+            memo.update(cap=cap, key=key, sse=sse, scnt=scnt, emax=emax)
+        # each cached triangle error is within delta of the evaluator's, so only
+        # triangles near the largest can hold the largest (with a region the cached
+        # errors count part of the samples: all of them are scanned)
+        n, ss, best = _level_stats(self.z, self.ncols, self.TI, self.VI, self.cnt, memo["key"],
+                                   memo["sse"], memo["scnt"], memo["emax"], self.terr,
+                                   2.0 * self.delta,
+                                   self.zs is not self.z)
         return {"vertices": self.vertices, "triangles": self.triangles,
                 "max_error": float(best) if n else 0.0,
                 "rms_error": float(np.sqrt(ss / n)) if n else 0.0}
@@ -910,6 +935,12 @@ class HalfEdgeMesh:
             self.TI = _extend(self.TI, new_t)
             self.terr = _extend(self.terr, new_t)
             self.free = _extend(self.free, new_t)
+
+    def drop_errors(self) -> None:
+        """Free the per-slot triangle errors and the free list (12 bytes a slot) when
+        only the topology is needed any more: before the export of the final mesh."""
+        self.terr = np.zeros(0)
+        self.free = np.zeros(0, np.int32)
 
     def rescan(self, bound: float) -> None:
         """Make the cached errors exact against a new ``bound``."""
