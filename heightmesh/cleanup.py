@@ -261,7 +261,7 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
         for q in range(k):
             nbr[q] = ring[q]
         if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, hole_mode,
-                         sx, sy, hbound, scratch, cache):
+                         sx, sy, hbound, scratch, cache, k, closed):
             removed += 1
             status[v] = 0
             if quick:
@@ -353,8 +353,11 @@ TILE = 192  # samples a side of the tiles the clean-up runs in (fixed: results d
 def _touched(hm, since: int) -> np.ndarray:
     """Live, non-fixed vertices of triangles made at epoch ``since`` or later."""
     T = hm.TI[: int(hm.cnt[NT])]
-    v = np.unique(T[(T[:, TA] >= 0) & (T[:, TSTAMP] >= since), :3])
-    return v[(hm.VI[v, VHE] >= 0) & (hm.fixed[v] == 0)].astype(np.int64)
+    nv = int(hm.cnt[NV])
+    mark = np.zeros(nv, np.bool_)
+    mark[T[(T[:, TA] >= 0) & (T[:, TSTAMP] >= since), :3].ravel()] = True
+    mark &= (hm.VI[:nv, VHE] >= 0) & (hm.fixed[:nv] == 0)
+    return np.flatnonzero(mark).astype(np.int64)
 
 
 def _phase(hm, bound, cands, tstart, vstart, tiles, boxes, status, max_live=0,
@@ -403,14 +406,15 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
                           tj * TILE - shift, (tj + 1) * TILE - shift], axis=1).astype(np.int64)
         work = np.diff(tstart)
         nth = max(1, numba.get_num_threads())
-        for color in range(4):
-            tiles = np.flatnonzero(((ti % 2) * 2 + (tj % 2) == color) & (work > 0))
-            # each thread runs a contiguous share of the loop: deal the tiles out by
-            # size so the shares match (only the timing depends on this)
-            tiles = tiles[np.argsort(-work[tiles], kind="stable")]
-            tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
-            removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
-                              hole_mode=hole_mode, quick=quick)
+        # all tiles at once: a removal reads and writes only triangles whose three
+        # vertices lie in its tile (see _local), so no tile sees another's work
+        tiles = np.flatnonzero(work > 0)
+        # each thread runs a contiguous share of the loop: deal the tiles out by
+        # size so the shares match (only the timing depends on this)
+        tiles = tiles[np.argsort(-work[tiles], kind="stable")]
+        tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
+        removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
+                          hole_mode=hole_mode, quick=quick)
         cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
         status[:] = 0
         if not len(cands):

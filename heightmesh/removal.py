@@ -13,7 +13,8 @@ from numba import njit
 
 from .jit import helper, kernel
 
-from .geometry import incircle, min_angle, orient, scan
+from .evaluation import _interp, _setup, _sort3, _span
+from .geometry import EXACT_BOX, incircle, orient, scan
 from .halfedge import (
     MAXPOLY, NV, NVLIVE, TA, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
     link, make_tri, nxt, org, quad, removable_star, set_error, star, twin,
@@ -104,15 +105,100 @@ def cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit):
 @helper
 def _probe_error(z, ncols, VI, a, b, c, pr, pc, pz):
     """The plane error at sample (pr, pc) of height pz in triangle (a, b, c), or
-    -1 when the sample is outside it."""
+    -1 when the sample is outside it or the triangle is not CCW."""
     ra, ca, rb, cb, rc, cc = VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC]
     wa = orient(rb, cb, rc, cc, pr, pc)
     wb = orient(rc, cc, ra, ca, pr, pc)
     wc = orient(ra, ca, rb, cb, pr, pc)
-    if wa < 0 or wb < 0 or wc < 0:
+    if wa < 0 or wb < 0 or wc < 0 or wa + wb + wc <= 0:
         return -1.0
     zi = (wa * z[ra * ncols + ca] + wb * z[rb * ncols + cb] + wc * z[rc * ncols + cc]) / (wa + wb + wc)
     return abs(zi - pz)
+
+
+@helper
+def _exact_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
+    """:func:`~heightmesh.geometry.exact_scan` (the evaluator's arithmetic), but
+    returning as soon as one sample's error is above ``stop`` (then that error,
+    not the maximum)."""
+    za = z[r0 * ncols + c0]
+    zb = z[r1 * ncols + c1]
+    zc = z[r2 * ncols + c2]
+    r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area == 0:
+        return 0.0, -1
+    rmin = min(r0, min(r1, r2))
+    rmax = max(r0, max(r1, r2))
+    cmin0 = min(c0, min(c1, c2))
+    cmax0 = max(c0, max(c1, c2))
+    best = 0.0
+    worst = -1
+    for r in range(rmin, rmax + 1):
+        a0 = sg * (r2 - r1)
+        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
+        a1 = sg * (r0 - r2)
+        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
+        a2 = sg * (r1 - r0)
+        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+        lo, hi = _span(a0, b0, cmin0, cmax0)
+        lo, hi = _span(a1, b1, lo, hi)
+        lo, hi = _span(a2, b2, lo, hi)
+        base = r * ncols
+        for c in range(lo, hi + 1):
+            v = zs[base + c]
+            if v != v:
+                continue
+            e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, a0 * c + b0, a1 * c + b1,
+                            a2 * c + b2, area, r, c) - v)
+            if e > best:
+                best = e
+                worst = base + c
+                if best > stop:
+                    return best, worst
+    return best, worst
+
+
+@helper
+def scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
+    """:func:`~heightmesh.geometry.scan`, with the small triangles' exact scan
+    also stopping once an error is above ``stop`` (the fast scan of larger ones
+    stops by itself). Below ``stop`` the result is the scan's, to the bit."""
+    ra = np.int64(ra)
+    ca = np.int64(ca)
+    rb = np.int64(rb)
+    cb = np.int64(cb)
+    rc = np.int64(rc)
+    cc = np.int64(cc)
+    if (max(ra, max(rb, rc)) - min(ra, min(rb, rc)) + 1) * (
+            max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
+        return _exact_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, stop)
+    return scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop)
+
+
+@helper
+def _max_cos(ra, ca, rb, cb, rc, cc, sx, sy):
+    """The cosine of a triangle's smallest angle (1 when degenerate): it orders
+    fills as :func:`~heightmesh.geometry.min_angle` does (the arccos is
+    decreasing), without the arccos."""
+    ax = ca * sx
+    ay = -ra * sy
+    bx = cb * sx
+    by = -rb * sy
+    cx = cc * sx
+    cy = -rc * sy
+    la2 = (bx - cx) ** 2 + (by - cy) ** 2
+    lb2 = (ax - cx) ** 2 + (ay - cy) ** 2
+    lc2 = (ax - bx) ** 2 + (ay - by) ** 2
+    la = np.sqrt(la2)
+    lb = np.sqrt(lb2)
+    lc = np.sqrt(lc2)
+    if la == 0.0 or lb == 0.0 or lc == 0.0:
+        return 1.0
+    c0 = (lb * lb + lc * lc - la * la) / (2.0 * lb * lc)
+    c1 = (la * la + lc * lc - lb * lb) / (2.0 * la * lc)
+    c2 = (la * la + lb * lb - lc * lc) / (2.0 * la * lb)
+    return min(1.0, max(-1.0, max(c0, max(c1, c2))))
 
 
 @helper
@@ -148,30 +234,46 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                 sub = max(cost[i, l], cost[l, j])
                 if sub >= best:
                     continue
-                if not _tri_ok(VI, ring, k, i, l, j):
-                    continue
                 a = ring[i]
                 b = ring[l]
                 c = ring[j]
+                # cheap tests first, the triangle's validity (O(k)) and its scan last
+                tc = 0.0
+                if mode != MIN_ERROR:
+                    # the angle: a triangle that cannot beat the best fill so far
+                    # is not looked at further
+                    tc = _max_cos(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                                  VI[c, VC], sx, sy)
+                    if max(sub, tc) >= best:
+                        continue
+                if probe:
+                    # the removed vertex's own sample: a triangle it rules out is
+                    # not scanned, nor one it shows cannot beat the best so far
+                    pe = _probe_error(z, ncols, VI, a, b, c, pr, pc, pz)
+                    if pe > plimit:
+                        continue
+                    if mode == MIN_ERROR and max(sub, pe - 2.0 * delta) >= best:
+                        continue
+                if not _tri_ok(VI, ring, k, i, l, j):
+                    continue
                 ev = 0.0
                 w = -1
                 if mode != DELAUNAY:
-                    if probe:
-                        # the removed vertex's own sample: a triangle it rules out is
-                        # not scanned, nor one it shows cannot beat the best so far
-                        pe = _probe_error(z, ncols, VI, a, b, c, pr, pc, pz)
-                        if pe > plimit:
-                            continue
-                        if mode == MIN_ERROR and max(sub, pe - 2.0 * delta) >= best:
-                            continue
-                    ev, w = cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit)
+                    if cache[0].shape[0] > 0:
+                        ev, w = cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound,
+                                            limit)
+                    else:
+                        # the scan may stop once the triangle is surely out: above the
+                        # limit, or (smallest error) above the best fill so far
+                        stop = limit
+                        if mode == MIN_ERROR and best < stop:
+                            stop = best
+                        ev, w = scan_until(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR],
+                                           VI[b, VC], VI[c, VR], VI[c, VC], hbound, stop)
                     if ev > limit:
                         continue
                 if mode == MIN_ERROR:
                     tc = ev
-                else:
-                    tc = -min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
-                                    VI[c, VC], sx, sy)
                 m = max(sub, tc)
                 if m < best:
                     best = m
@@ -216,15 +318,18 @@ def _emit(choice, k, out, work):
 
 @helper
 def remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, mode, sx, sy,
-                  hbound, scratch, cache):
+                  hbound, scratch, cache, k, closed):
     """Remove v and re-triangulate its hole; returns True when done.
 
     Interior vertices always qualify; a boundary vertex only where the boundary
     runs straight through it, so the domain never changes. With bound >= 0 the
-    new triangles must all be within bound.
+    new triangles must all be within bound. ``k``, ``closed``: v's star as
+    :func:`~heightmesh.halfedge.star` left it in the scratch ring and triangles,
+    or k < 0 to walk it here.
     """
     ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs = scratch
-    k, closed = star(TI, VI, v, ring, tris)
+    if k < 0:
+        k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
         return False
     ntri_old = k if closed else k - 1
@@ -451,7 +556,7 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
         l0, l1 = _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy)
         if l0 < delta_lambda and l1 < delta_lambda:
             if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
-                             DELAUNAY, sx, sy, hbound, scratch, cache):
+                             DELAUNAY, sx, sy, hbound, scratch, cache, k, closed):
                 removed += 1
     return removed
 
@@ -474,7 +579,7 @@ def _remove_listed(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, ids, sx, s
         v = ids[i]
         if v >= 0 and VI[v, VHE] >= 0:
             ok[i] = remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, -1.0,
-                                  DELAUNAY, sx, sy, hbound, scratch, cache)
+                                  DELAUNAY, sx, sy, hbound, scratch, cache, -1, False)
     return ok
 
 
