@@ -13,7 +13,7 @@ from .jit import helper, kernel
 from .geometry import incircle
 from .halfedge import (
     NFREE, NHEAP, NREFUSED, NT, NV, TA, TWORST, VC, VR, add_vertex, convex, flip, heap_push,
-    heap_remove, kill_tri, locate, org, prv, set_error, split_edge, split_triangle, twin, walk,
+    heap_remove, locate, org, prv, set_error, split_edge, split_triangle, twin, walk,
 )
 
 # what a completion run ends with

@@ -101,6 +101,23 @@ def _span(alpha, beta, lo, hi):
 
 
 @helper(inline="always")
+def _row(r, s, r0, c0, r1, c1, r2, c2, lo, hi):
+    """Row ``r`` of a triangle: the edge functions w0 = E(v1, v2, p), w1 = E(v2, v0, p),
+    w2 = E(v0, v1, p) (times ``s``) as a*c + b along the row, and the columns [lo, hi]
+    where all three are >= 0 (the samples the triangle covers on that row)."""
+    a0 = s * (r2 - r1)
+    b0 = s * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
+    a1 = s * (r0 - r2)
+    b1 = s * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
+    a2 = s * (r1 - r0)
+    b2 = s * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+    lo, hi = _span(a0, b0, lo, hi)
+    lo, hi = _span(a1, b1, lo, hi)
+    lo, hi = _span(a2, b2, lo, hi)
+    return a0, b0, a1, b1, a2, b2, lo, hi
+
+
+@helper(inline="always")
 def _less(ra, ca, rb, cb):
     return ra < rb or (ra == rb and ca < cb)
 
@@ -163,16 +180,8 @@ def tri_max_error_kernel(z, r0, c0, r1, c1, r2, c2):
     cmin0 = max(min(c0, c1, c2), 0)
     cmax0 = min(max(c0, c1, c2), cols - 1)
     for r in range(rmin, rmax + 1):
-        # w0 = E(v1, v2, p), w1 = E(v2, v0, p), w2 = E(v0, v1, p) (times s)
-        a0 = s * (r2 - r1)
-        b0 = s * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
-        a1 = s * (r0 - r2)
-        b1 = s * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
-        a2 = s * (r1 - r0)
-        b2 = s * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
-        lo, hi = _span(a0, b0, cmin0, cmax0)
-        lo, hi = _span(a1, b1, lo, hi)
-        lo, hi = _span(a2, b2, lo, hi)
+        a0, b0, a1, b1, a2, b2, lo, hi = _row(r, s, r0, c0, r1, c1, r2, c2, cmin0,
+                                               cmax0)
         for c in range(lo, hi + 1):
             zc = z[r, c]
             if zc != zc:
@@ -262,15 +271,8 @@ def rasterise_window(vr, vc, vz, faces, wr0, wc0, interp, covered):
         cmin0 = max(min(c0, c1, c2), wc0)
         cmax0 = min(max(c0, c1, c2), wc1)
         for r in range(rmin, rmax + 1):
-            a0 = s * (r2 - r1)
-            b0 = s * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
-            a1 = s * (r0 - r2)
-            b1 = s * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
-            a2 = s * (r1 - r0)
-            b2 = s * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
-            lo, hi = _span(a0, b0, cmin0, cmax0)
-            lo, hi = _span(a1, b1, lo, hi)
-            lo, hi = _span(a2, b2, lo, hi)
+            a0, b0, a1, b1, a2, b2, lo, hi = _row(r, s, r0, c0, r1, c1, r2, c2, cmin0,
+                                                   cmax0)
             for c in range(lo, hi + 1):
                 w0 = a0 * c + b0
                 w1 = a1 * c + b1

@@ -8,9 +8,9 @@ can: see docs/method.md, "Exact where it matters".
 from __future__ import annotations
 
 import numpy as np
-from .jit import helper, kernel
+from .jit import helper
 
-from .evaluation import _interp, _setup, _sort3, _span
+from .evaluation import _interp, _row, _setup, _sort3
 
 # The fast scan's error differs from the evaluator's by less than
 # DELTA_PER_HEIGHT * (largest |height|); docs/method.md derives the bound.
@@ -89,15 +89,8 @@ def exact_scan(z, zs, ncols, r0, c0, r1, c1, r2, c2):
     best = 0.0
     worst = -1
     for r in range(rmin, rmax + 1):
-        a0 = sg * (r2 - r1)
-        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
-        a1 = sg * (r0 - r2)
-        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
-        a2 = sg * (r1 - r0)
-        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
-        lo, hi = _span(a0, b0, cmin0, cmax0)
-        lo, hi = _span(a1, b1, lo, hi)
-        lo, hi = _span(a2, b2, lo, hi)
+        a0, b0, a1, b1, a2, b2, lo, hi = _row(r, sg, r0, c0, r1, c1, r2, c2, cmin0,
+                                               cmax0)
         base = r * ncols
         for c in range(lo, hi + 1):
             v = zs[base + c]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from .jit import helper, kernel
 
-from .evaluation import _interp, _setup, _span
+from .evaluation import _row, _setup
 from .geometry import exact_scan, orient, scan, scan_delta
 
 # a triangle's record TI[t]: its vertices (CCW in (col, -row)), the twins of its
@@ -627,15 +627,8 @@ def _tri_sse(z, ncols, TI, VI, t):
             b2 -= sg * (c1 - c0)
         return n, ss
     for r in range(rmin, rmax + 1):
-        a0 = sg * (r2 - r1)
-        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
-        a1 = sg * (r0 - r2)
-        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
-        a2 = sg * (r1 - r0)
-        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
-        lo, hi = _span(a0, b0, cmin0, cmax0)
-        lo, hi = _span(a1, b1, lo, hi)
-        lo, hi = _span(a2, b2, lo, hi)
+        a0, b0, a1, b1, a2, b2, lo, hi = _row(r, sg, r0, c0, r1, c1, r2, c2, cmin0,
+                                               cmax0)
         base = r * ncols
         for c in range(lo, hi + 1):
             v = z[base + c]

@@ -13,11 +13,11 @@ from numba import njit
 
 from .jit import helper, kernel
 
-from .evaluation import _interp, _setup, _sort3, _span
+from .evaluation import _interp, _row, _setup, _sort3
 from .geometry import EXACT_BOX, incircle, orient, scan
 from .halfedge import (
-    MAXPOLY, NV, NVLIVE, TA, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
-    link, make_tri, nxt, org, quad, removable_star, set_error, star, twin,
+    MAXPOLY, NV, NVLIVE, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
+    link, make_tri, quad, removable_star, set_error, star, twin,
 )
 
 INF = np.inf
@@ -135,15 +135,8 @@ def _exact_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     best = 0.0
     worst = -1
     for r in range(rmin, rmax + 1):
-        a0 = sg * (r2 - r1)
-        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
-        a1 = sg * (r0 - r2)
-        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
-        a2 = sg * (r1 - r0)
-        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
-        lo, hi = _span(a0, b0, cmin0, cmax0)
-        lo, hi = _span(a1, b1, lo, hi)
-        lo, hi = _span(a2, b2, lo, hi)
+        a0, b0, a1, b1, a2, b2, lo, hi = _row(r, sg, r0, c0, r1, c1, r2, c2, cmin0,
+                                               cmax0)
         base = r * ncols
         for c in range(lo, hi + 1):
             v = zs[base + c]

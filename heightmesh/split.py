@@ -12,7 +12,7 @@ import numpy as np
 from .jit import helper, kernel
 
 from .halfedge import (
-    NFREE, NT, NV, TA, TWORST, VC, VR, add_vertex, locate, nxt, org, set_error, split_edge,
+    NT, TA, TWORST, VC, VR, add_vertex, locate, nxt, org, set_error, split_edge,
     split_triangle, twin,
 )
 
