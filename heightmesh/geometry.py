@@ -47,34 +47,41 @@ def incircle(ra, ca, rb, cb, rc, cc, rd, cd):
 
 
 @helper
-def min_angle(ra, ca, rb, cb, rc, cc, sx, sy):
-    """Smallest interior angle (radians) of a triangle, x scaled by sx, y by sy.
-
-    The angle with the largest cosine (law of cosines) is the smallest, so one
-    arccos gives the same value as the smallest of the three.
-    """
+def max_cos(ra, ca, rb, cb, rc, cc, sx, sy):
+    """The cosine of a triangle's smallest angle (1 when degenerate): it orders
+    triangles as :func:`min_angle` does (the arccos is decreasing), without the arccos."""
     ax = ca * sx
     ay = -ra * sy
     bx = cb * sx
     by = -rb * sy
     cx = cc * sx
     cy = -rc * sy
-    la = np.sqrt((bx - cx) ** 2 + (by - cy) ** 2)
-    lb = np.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-    lc = np.sqrt((ax - bx) ** 2 + (ay - by) ** 2)
+    la2 = (bx - cx) ** 2 + (by - cy) ** 2
+    lb2 = (ax - cx) ** 2 + (ay - cy) ** 2
+    lc2 = (ax - bx) ** 2 + (ay - by) ** 2
+    la = np.sqrt(la2)
+    lb = np.sqrt(lb2)
+    lc = np.sqrt(lc2)
     if la == 0.0 or lb == 0.0 or lc == 0.0:
-        return 0.0
+        return 1.0
     c0 = (lb * lb + lc * lc - la * la) / (2.0 * lb * lc)
     c1 = (la * la + lc * lc - lb * lb) / (2.0 * la * lc)
     c2 = (la * la + lb * lb - lc * lc) / (2.0 * la * lb)
-    cosv = max(c0, max(c1, c2))
-    return np.arccos(min(1.0, max(-1.0, cosv)))
+    return min(1.0, max(-1.0, max(c0, max(c1, c2))))
 
 
 @helper
-def exact_scan(z, zs, ncols, r0, c0, r1, c1, r2, c2):
+def min_angle(ra, ca, rb, cb, rc, cc, sx, sy):
+    """Smallest interior angle (radians) of a triangle, x scaled by sx, y by sy: the
+    angle with the largest cosine (law of cosines), one arccos (0 when degenerate)."""
+    return np.arccos(max_cos(ra, ca, rb, cb, rc, cc, sx, sy))
+
+
+@helper
+def exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     """The evaluator's own arithmetic over one triangle: (max error, flat index of
-    the worst sample or -1). Samples where ``zs`` is NaN do not count."""
+    the worst sample or -1), or as soon as one sample's error is above ``stop``, that
+    error and its sample. Samples where ``zs`` is NaN do not count."""
     za = z[r0 * ncols + c0]
     zb = z[r1 * ncols + c1]
     zc = z[r2 * ncols + c2]
@@ -101,7 +108,15 @@ def exact_scan(z, zs, ncols, r0, c0, r1, c1, r2, c2):
             if e > best:
                 best = e
                 worst = base + c
+                if best > stop:
+                    return best, worst
     return best, worst
+
+
+@helper
+def exact_scan(z, zs, ncols, r0, c0, r1, c1, r2, c2):
+    """:func:`exact_scan_until` to the end: the largest error and its sample."""
+    return exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, np.inf)
 
 
 @helper
@@ -228,3 +243,20 @@ def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
     # (both common on quantised data): the evaluator's arithmetic decides (on a
     # level triangle the plane is exact already)
     return exact_scan(z, zs, ncols, ra, ca, rb, cb, rc, cc)
+
+
+@helper
+def scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
+    """:func:`scan`, with the small triangles' exact scan
+    also stopping once an error is above ``stop`` (the fast scan of larger ones
+    stops by itself). Below ``stop`` the result is the scan's, to the bit."""
+    ra = np.int64(ra)
+    ca = np.int64(ca)
+    rb = np.int64(rb)
+    cb = np.int64(cb)
+    rc = np.int64(rc)
+    cc = np.int64(cc)
+    if (max(ra, max(rb, rc)) - min(ra, min(rb, rc)) + 1) * (
+            max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
+        return exact_scan_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, stop)
+    return scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop)

@@ -13,8 +13,7 @@ from numba import njit
 
 from .jit import helper, kernel
 
-from .evaluation import _interp, _row, _setup, _sort3
-from .geometry import EXACT_BOX, incircle, orient, scan
+from .geometry import incircle, max_cos, orient, scan, scan_until
 from .halfedge import (
     MAXPOLY, NV, NVLIVE, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
     link, make_tri, quad, removable_star, set_error, star, twin,
@@ -117,84 +116,6 @@ def _probe_error(z, ncols, VI, a, b, c, pr, pc, pz):
 
 
 @helper
-def _exact_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
-    """:func:`~heightmesh.geometry.exact_scan` (the evaluator's arithmetic), but
-    returning as soon as one sample's error is above ``stop`` (then that error,
-    not the maximum)."""
-    za = z[r0 * ncols + c0]
-    zb = z[r1 * ncols + c1]
-    zc = z[r2 * ncols + c2]
-    r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
-    area, sg = _setup(r0, c0, r1, c1, r2, c2)
-    if area == 0:
-        return 0.0, -1
-    rmin = min(r0, min(r1, r2))
-    rmax = max(r0, max(r1, r2))
-    cmin0 = min(c0, min(c1, c2))
-    cmax0 = max(c0, max(c1, c2))
-    best = 0.0
-    worst = -1
-    for r in range(rmin, rmax + 1):
-        a0, b0, a1, b1, a2, b2, lo, hi = _row(r, sg, r0, c0, r1, c1, r2, c2, cmin0,
-                                               cmax0)
-        base = r * ncols
-        for c in range(lo, hi + 1):
-            v = zs[base + c]
-            if v != v:
-                continue
-            e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, a0 * c + b0, a1 * c + b1,
-                            a2 * c + b2, area, r, c) - v)
-            if e > best:
-                best = e
-                worst = base + c
-                if best > stop:
-                    return best, worst
-    return best, worst
-
-
-@helper
-def scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
-    """:func:`~heightmesh.geometry.scan`, with the small triangles' exact scan
-    also stopping once an error is above ``stop`` (the fast scan of larger ones
-    stops by itself). Below ``stop`` the result is the scan's, to the bit."""
-    ra = np.int64(ra)
-    ca = np.int64(ca)
-    rb = np.int64(rb)
-    cb = np.int64(cb)
-    rc = np.int64(rc)
-    cc = np.int64(cc)
-    if (max(ra, max(rb, rc)) - min(ra, min(rb, rc)) + 1) * (
-            max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
-        return _exact_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, stop)
-    return scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop)
-
-
-@helper
-def _max_cos(ra, ca, rb, cb, rc, cc, sx, sy):
-    """The cosine of a triangle's smallest angle (1 when degenerate): it orders
-    fills as :func:`~heightmesh.geometry.min_angle` does (the arccos is
-    decreasing), without the arccos."""
-    ax = ca * sx
-    ay = -ra * sy
-    bx = cb * sx
-    by = -rb * sy
-    cx = cc * sx
-    cy = -rc * sy
-    la2 = (bx - cx) ** 2 + (by - cy) ** 2
-    lb2 = (ax - cx) ** 2 + (ay - cy) ** 2
-    lc2 = (ax - bx) ** 2 + (ay - by) ** 2
-    la = np.sqrt(la2)
-    lb = np.sqrt(lb2)
-    lc = np.sqrt(lc2)
-    if la == 0.0 or lb == 0.0 or lc == 0.0:
-        return 1.0
-    c0 = (lb * lb + lc * lc - la * la) / (2.0 * lb * lc)
-    c1 = (la * la + lc * lc - lb * lb) / (2.0 * la * lc)
-    c2 = (la * la + lb * lb - lc * lc) / (2.0 * la * lb)
-    return min(1.0, max(-1.0, max(c0, max(c1, c2))))
-
-
-@helper
 def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choice, terr_t,
                      worst_t, limit, hbound, cache, pr, pc, pz):
     """Best triangulation of the polygon ring[0..k-1] (CCW) by dynamic programming.
@@ -235,7 +156,7 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                 if mode != MIN_ERROR:
                     # the angle: a triangle that cannot beat the best fill so far
                     # is not looked at further
-                    tc = _max_cos(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                    tc = max_cos(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
                                   VI[c, VC], sx, sy)
                     if max(sub, tc) >= best:
                         continue
