@@ -120,17 +120,8 @@ def exact_scan(z, zs, ncols, r0, c0, r1, c1, r2, c2):
 
 
 @helper
-def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
-    """Largest vertical error over the samples a triangle covers (edges included).
-
-    Returns (error, flat index of the worst sample or -1). The error is within
-    ``delta`` of the evaluator's, and on the same side of ``bound`` as the
-    evaluator's: a triangle close to the bound is scanned again exactly. The
-    scan stops once the error is surely above ``stop`` (it then returns an
-    error above ``stop``, not the maximum). Rows are walked edge by edge with
-    integer steps; the height is the plane through the vertices, in the
-    evaluator's vertex order.
-    """
+def _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, exact_stop):
+    """:func:`scan`, the exact scan of a small triangle stopping above ``exact_stop``."""
     ra = np.int64(ra)
     ca = np.int64(ca)
     rb = np.int64(rb)
@@ -141,7 +132,7 @@ def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
             max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
         # a small triangle: the set-up dominates, and the evaluator's own
         # arithmetic costs no more (and breaks ties as the evaluator does)
-        return exact_scan(z, zs, ncols, ra, ca, rb, cb, rc, cc)
+        return exact_scan_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, exact_stop)
     za = z[ra * ncols + ca]
     zb = z[rb * ncols + cb]
     zc = z[rc * ncols + cc]
@@ -246,17 +237,23 @@ def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
 
 
 @helper
+def scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
+    """Largest vertical error over the samples a triangle covers (edges included).
+
+    Returns (error, flat index of the worst sample or -1). The error is within
+    ``delta`` of the evaluator's, and on the same side of ``bound`` as the
+    evaluator's: a triangle close to the bound is scanned again exactly. The
+    scan stops once the error is surely above ``stop`` (it then returns an
+    error above ``stop``, not the maximum). Rows are walked edge by edge with
+    integer steps; the height is the plane through the vertices, in the
+    evaluator's vertex order.
+    """
+    return _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, np.inf)
+
+
+@helper
 def scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
-    """:func:`scan`, with the small triangles' exact scan
-    also stopping once an error is above ``stop`` (the fast scan of larger ones
-    stops by itself). Below ``stop`` the result is the scan's, to the bit."""
-    ra = np.int64(ra)
-    ca = np.int64(ca)
-    rb = np.int64(rb)
-    cb = np.int64(cb)
-    rc = np.int64(rc)
-    cc = np.int64(cc)
-    if (max(ra, max(rb, rc)) - min(ra, min(rb, rc)) + 1) * (
-            max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
-        return exact_scan_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, stop)
-    return scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop)
+    """:func:`scan`, with the small triangles' exact scan also stopping once an error
+    is above ``stop`` (the fast scan of larger ones stops by itself). Below ``stop``
+    the result is the scan's, to the bit."""
+    return _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, stop)

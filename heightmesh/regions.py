@@ -211,14 +211,18 @@ def read_region(path, field: HeightField) -> np.ndarray:
     return mask
 
 
-def _read_region(path, label: str, field: HeightField) -> np.ndarray:
+def _is_geojson(path, label) -> bool:
+    """Whether a region file is GeoJSON (by its suffix or its first byte), else a mask
+    raster; the file's checks (exists, regular, readable) first."""
     _open_checks(path, label)
     with open(path, "rb") as f:
         head = f.read(64)
-    is_json = Path(path).suffix.lower() in (".json", ".geojson") or \
+    return Path(path).suffix.lower() in (".json", ".geojson") or \
         head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"{")
-    if not is_json:
-        return _mask_region(path, label, field)
+
+
+def _geojson_bytes(path, label) -> bytes:
+    """A GeoJSON region's bytes, refused above the size cap (also if it grows while read)."""
     size = os.path.getsize(path)
     if size > MAX_REGION_BYTES:
         raise _err(label, f"GeoJSON region too large: {size:,} bytes (the cap is "
@@ -228,6 +232,13 @@ def _read_region(path, label: str, field: HeightField) -> np.ndarray:
         data = f.read(MAX_REGION_BYTES + 1)
     if len(data) > MAX_REGION_BYTES:  # it grew meanwhile
         raise _err(label, f"GeoJSON region too large: over {MAX_REGION_BYTES >> 20} MiB")
+    return data
+
+
+def _read_region(path, label: str, field: HeightField) -> np.ndarray:
+    if not _is_geojson(path, label):
+        return _mask_region(path, label, field)
+    data = _geojson_bytes(path, label)
     return _geojson_region(path, label, data, field)
 
 
@@ -285,12 +296,7 @@ def tiled_region(path, header) -> TiledRegion:
     """``--region FILE`` for a raster described by its header (``readers.read_header``):
     the GeoJSON parsed and projected once here, or the mask raster's grid checked."""
     label = _label(path)
-    _open_checks(path, label)
-    with open(path, "rb") as f:
-        head = f.read(64)
-    is_json = Path(path).suffix.lower() in (".json", ".geojson") or \
-        head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"{")
-    if not is_json:
+    if not _is_geojson(path, label):
         shape = _mask_shape(path, label)
         if tuple(shape) != tuple(header.shape):
             raise _err(label, f"mask raster is {shape[0]}×{shape[1]}; expected the input's "
@@ -298,15 +304,7 @@ def tiled_region(path, header) -> TiledRegion:
         return TiledRegion(path, "mask", header.shape)
     import shapely
 
-    size = os.path.getsize(path)
-    if size > MAX_REGION_BYTES:
-        raise _err(label, f"GeoJSON region too large: {size:,} bytes (the cap is "
-                          f"{MAX_REGION_BYTES >> 20} MiB and {MAX_REGION_VERTICES:,} positions); "
-                          "simplify the outline")
-    with open(path, "rb") as f:
-        data = f.read(MAX_REGION_BYTES + 1)
-    if len(data) > MAX_REGION_BYTES:
-        raise _err(label, f"GeoJSON region too large: over {MAX_REGION_BYTES >> 20} MiB")
+    data = _geojson_bytes(path, label)
     shapes = _geojson_shapes(label, data, header.crs, header.transform, header.path)
     inv = ~header.transform
 
