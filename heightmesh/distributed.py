@@ -217,38 +217,16 @@ class DaskEngine(Engine):
         self._live: list = []
 
     def stream(self, fn, items, labels):
-        from distributed import as_completed
-        from distributed.client import FutureCancelledError
-
         futs = [self.client.submit(_call, fn, it, lab, pure=False, key=_key(lab, i),
                                    priority=-i)
                 for i, (it, lab) in enumerate(zip(items, labels))]
         self._live = futs
-        index = {f.key: i for i, f in enumerate(futs)}
-        try:
-            for fut in as_completed(futs, loop=self.client.loop):
-                i = index[fut.key]
-                try:
-                    res = fut.result()
-                except FutureCancelledError:
-                    continue
-                except KeyboardInterrupt:
-                    raise
-                except Exception as err:  # KilledWorker: the task took its workers down
-                    res = Failed(labels[i], _killed_message(err), 3,
-                                 "".join(traceback.format_exception(err)))
-                fut.release()
-                yield i, res
-        finally:
-            self.cancel()
+        yield from self._finished({f.key: (i, labels[i]) for i, f in enumerate(futs)})
 
     def graph(self, tasks: list[Task]) -> Iterator[tuple[str, Any]]:
         """The tasks on the cluster, futures passed to the tasks that need them (Dask
         keeps a result as long as a task waiting for it does, and no longer: only the
         ``report`` futures are held here); yields (key, result) as they finish."""
-        from distributed import as_completed
-        from distributed.client import FutureCancelledError
-
         futs: dict = {}
         report = []
         for i, t in enumerate(tasks):
@@ -260,21 +238,29 @@ class DaskEngine(Engine):
                 report.append((t.key, t.label, f))
         futs.clear()  # the intermediate results go once their last dependent is done
         self._live = [f for _, _, f in report]
-        index = {f.key: (k, lab) for k, lab, f in report}
+        yield from self._finished({f.key: (k, lab) for k, lab, f in report})
+
+    def _finished(self, index: dict):
+        """(id, result) for each live future as it finishes (``index``: future key ->
+        (id, label)); a task that took its workers down, or needed one that did
+        (KilledWorker), is a Failed naming its label. Cancels what is left on exit."""
+        from distributed import as_completed
+        from distributed.client import FutureCancelledError
+
         try:
             for fut in as_completed(list(self._live), loop=self.client.loop):
-                key, label = index[fut.key]
+                ident, label = index[fut.key]
                 try:
                     res = fut.result()
                 except FutureCancelledError:
                     continue
                 except KeyboardInterrupt:
                     raise
-                except Exception as err:  # KilledWorker, here or in a task it needed
+                except Exception as err:  # KilledWorker
                     res = Failed(label, _killed_message(err), 3,
                                  "".join(traceback.format_exception(err)))
                 fut.release()
-                yield key, res
+                yield ident, res
         finally:
             self.cancel()
 
