@@ -255,7 +255,9 @@ def complete(hm, bound: float) -> None:
         fresh = False
         if rc != GROW:
             break
-        hm.ensure(64, 64)
+        # both arrays by half at once: growing only the full one had the other fill a
+        # few insertions later (fuji 3.74 m: 7 calls, every other one about 1 ms)
+        hm.ensure(max(64, int(hm.cnt[NV]) // 2), max(64, hm.triangles // 2))
         if len(hpos) < len(hm.TI):
             hpos = _grown(hpos, len(hm.TI), -1)
         if int(hm.cnt[NHEAP]) + PEND + 8 > len(heap):

@@ -8,6 +8,9 @@ can: see docs/method.md, "Exact where it matters".
 from __future__ import annotations
 
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 from .jit import helper
 
 from .evaluation import _interp, _row, _setup, _sort3
@@ -23,6 +26,27 @@ def scan_delta(z: np.ndarray) -> float:
     finite = z[np.isfinite(z)]
     zmax = float(np.abs(finite).max()) if finite.size else 0.0
     return DELTA_PER_HEIGHT * zmax
+
+
+@intrinsic
+def prefetch(typingctx, arr, idx):
+    """Ask for the cache line holding arr[idx] ahead of its use (llvm.prefetch)."""
+    sig = types.void(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]],
+                                       wraparound=False)
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0i8")
+        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 0), ir.Constant(i32, 3),
+                          ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
 
 
 @helper(inline="always")
@@ -114,6 +138,61 @@ def exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
 
 
 @helper
+def exact_box_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
+    """:func:`exact_scan_until` for a small triangle, to the bit: the same samples in
+    the same order with the same arithmetic, found by walking the bounding box with
+    integer edge steps instead of dividing for each row's span (a small triangle's
+    scan is mostly set-up). A triangle of twice-area 1 covers its vertices only,
+    whose error is zero: it needs no scan at all."""
+    za = z[r0 * ncols + c0]
+    zb = z[r1 * ncols + c1]
+    zc = z[r2 * ncols + c2]
+    r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area <= 1:
+        return 0.0, -1
+    rmin = min(r0, min(r1, r2))
+    rmax = max(r0, max(r1, r2))
+    cmin = min(c0, min(c1, c2))
+    cmax = max(c0, max(c1, c2))
+    # w_k = a_k * c + b_k along a row (evaluation._row's edge functions)
+    a0 = sg * (r2 - r1)
+    a1 = sg * (r0 - r2)
+    a2 = sg * (r1 - r0)
+    b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (rmin - r1))
+    b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (rmin - r2))
+    b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (rmin - r0))
+    d0 = sg * (c2 - c1)
+    d1 = sg * (c0 - c2)
+    d2 = sg * (c1 - c0)
+    best = 0.0
+    worst = -1
+    for r in range(rmin, rmax + 1):
+        w0 = a0 * cmin + b0
+        w1 = a1 * cmin + b1
+        w2 = a2 * cmin + b2
+        base = r * ncols
+        for c in range(cmin, cmax + 1):
+            if w0 >= 0 and w1 >= 0 and w2 >= 0:
+                v = zs[base + c]
+                if v == v:
+                    e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r,
+                                    c) - v)
+                    if e > best:
+                        best = e
+                        worst = base + c
+                        if best > stop:
+                            return best, worst
+            w0 += a0
+            w1 += a1
+            w2 += a2
+        b0 -= d0
+        b1 -= d1
+        b2 -= d2
+    return best, worst
+
+
+@helper
 def exact_scan(z, zs, ncols, r0, c0, r1, c1, r2, c2):
     """:func:`exact_scan_until` to the end: the largest error and its sample."""
     return exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, np.inf)
@@ -132,7 +211,7 @@ def _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, exact_stop):
             max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
         # a small triangle: the set-up dominates, and the evaluator's own
         # arithmetic costs no more (and breaks ties as the evaluator does)
-        return exact_scan_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, exact_stop)
+        return exact_box_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, exact_stop)
     za = z[ra * ncols + ca]
     zb = z[rb * ncols + cb]
     zc = z[rc * ncols + cc]
@@ -145,8 +224,6 @@ def _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, exact_stop):
     g2 = (z2 - z0) * inv
     a1 = sg * (r0 - r2)
     a2 = sg * (r1 - r0)
-    a1f = float(a1)
-    a2f = float(a2)
     stop_hi = stop + delta
     # the same three vertices sorted by row for the edge walk: t(op), m(iddle), b(ottom)
     rt, ct, rm, cm, rbt, cbt = r0, c0, r1, c1, r2, c2
@@ -180,6 +257,8 @@ def _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, exact_stop):
     # samples within tol of the largest error may tie with it in exact arithmetic:
     # then the evaluator's arithmetic picks the worst sample (the first, row by row)
     tol = 2.0 * delta
+    thr = best - tol
+    one = np.uint64(1)
     tie = False
     for r in range(rt, rbt + 1):
         if r == rm and rm > rt and rm < rbt:
@@ -199,24 +278,42 @@ def _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, exact_stop):
             lo = hc_
             hi = lf
         if lo <= hi:
+            # the rows two ahead, roughly where they will be read: a large triangle's
+            # rows are far apart in memory and each is a few cache lines
+            if r + 2 <= rbt:
+                pbase = (r + 2) * ncols
+                for q in range(max(0, lo - 8), hi + 9, 8):
+                    prefetch(zs, np.uint64(pbase + q))
             w1 = a1 * lo + sg * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
             w2 = a2 * lo + sg * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
-            f1 = float(w1)
-            f2 = float(w2)
             base = r * ncols
-            for c in range(lo, hi + 1):
-                e = abs(z0 + f1 * g1 + f2 * g2 - zs[base + c])
-                if e > best - tol:
-                    if e > best:
-                        tie = e <= best + tol
-                        best = e
-                        worst = base + c
-                        if best > stop_hi:
-                            return best, worst
-                    else:
-                        tie = True
-                f1 += a1f
-                f2 += a2f
+            # the weights are exact integers, so float(w) is what a float accumulator
+            # would hold; an unsigned index needs no negative-index check. A first,
+            # branch-free (vectorised) pass only counts the samples above thr: most
+            # rows have none, and leave best, worst and tie as they are
+            k = np.uint64(base + lo)
+            above = 0
+            for j in range(hi - lo + 1):
+                e = abs(z0 + float(w1 + j * a1) * g1 + float(w2 + j * a2) * g2
+                        - zs[k + np.uint64(j)])
+                if e > thr:
+                    above += 1
+            if above > 0:
+                for c in range(lo, hi + 1):
+                    e = abs(z0 + float(w1) * g1 + float(w2) * g2 - zs[k])
+                    if e > thr:
+                        if e > best:
+                            tie = e <= best + tol
+                            best = e
+                            thr = best - tol
+                            worst = base + c
+                            if best > stop_hi:
+                                return best, worst
+                        else:
+                            tie = True
+                    w1 += a1
+                    w2 += a2
+                    k += one
         lq += lqd
         lrem += lrd
         if lrem >= ldr:

@@ -382,3 +382,26 @@ def test_completion_refuses_to_split_a_fixed_border_edge():
     ref.fixed[:4] = 1  # the four corners: the border edges run between them
     with pytest.raises(RuntimeError, match="fixed border"):
         complete(ref, 0.01)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), r0=st.integers(0, 12), c0=st.integers(0, 12),
+       d=st.lists(st.integers(-8, 8), min_size=4, max_size=4), quantised=st.booleans(),
+       holes=st.booleans(), stop=st.sampled_from([np.inf, 0.0, 0.3, -1.0]))
+def test_box_scan_is_the_exact_scan_to_the_bit(seed, r0, c0, d, quantised, holes, stop):
+    # the small triangles' exact scan walks the box instead of dividing for each
+    # row's span: the same error bits and the same worst sample (ties and NaN included)
+    rng = np.random.default_rng(seed)
+    z = rng.normal(0, 1.0, (21, 21))
+    if quantised:
+        z = np.round(z * 2) / 2  # many exact ties
+    zs = z.copy()
+    if holes:
+        zs[rng.random(z.shape) < 0.2] = np.nan
+    z, zs = z.ravel(), zs.ravel()
+    r1, c1, r2, c2 = r0 + d[0], c0 + d[1], r0 + d[2], c0 + d[3]
+    r1, c1, r2, c2 = (min(max(v, 0), 20) for v in (r1, c1, r2, c2))
+    want = geometry.exact_scan_until(z, zs, 21, r0, c0, r1, c1, r2, c2, stop)
+    got = geometry.exact_box_until(z, zs, 21, r0, c0, r1, c1, r2, c2, stop)
+    assert got[1] == want[1]
+    assert np.float64(got[0]).tobytes() == np.float64(want[0]).tobytes()
