@@ -29,7 +29,7 @@ from . import __version__
 PACKAGE_DIR = Path(__file__).resolve().parent
 # every module that defines kernels or helpers, or whose njit functions they call
 KERNEL_MODULES = ("jit", "evaluation", "geometry", "halfedge", "split", "swap", "removal",
-                  "completion", "cleanup", "tiling", "lod")
+                  "completion", "cleanup", "tiling", "lod", "dwt")
 
 
 def _source_hash() -> str:

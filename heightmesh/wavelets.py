@@ -393,32 +393,37 @@ class _Layout:
             A = A_m
 
 
+def _neighbours(n: int, t: float, start: int, count: int):
+    """For squares start..start+count-1 along an axis of n coefficients, where
+    coefficient k sits at square k + t: the two coefficients to choose from (the
+    same one twice where t is near an integer: an index shift)."""
+    s = np.arange(start, start + count)
+    if abs(t - round(t)) < 0.25:
+        k = np.clip(s - int(round(t)), 0, n - 1)
+        return k, k
+    k1 = np.clip(np.floor(s - t).astype(np.int64), 0, n - 1)
+    return k1, np.clip(k1 + 1, 0, n - 1)
+
+
 def _resample(arr: np.ndarray, axis: int, t: float, start: int, count: int) -> np.ndarray:
     """Values for squares start..start+count-1 along ``axis``; coefficient k sits
     at square k + t. Near-integer t: index shift; otherwise the two neighbours
     are combined, keeping the one with the larger magnitude."""
-    s = np.arange(start, start + count)
-    n = arr.shape[axis]
-    if abs(t - round(t)) < 0.25:
-        k = np.clip(s - int(round(t)), 0, n - 1)
-        return np.take(arr, k, axis=axis)
-    k1 = np.clip(np.floor(s - t).astype(np.int64), 0, n - 1)
-    k2 = np.clip(k1 + 1, 0, n - 1)
+    k1, k2 = _neighbours(arr.shape[axis], t, start, count)
     a = np.take(arr, k1, axis=axis)
+    if k2 is k1:
+        return a
     b = np.take(arr, k2, axis=axis)
     return np.where(np.abs(b) > np.abs(a), b, a)
 
 
 def _dwt2_owned(held: list, w: pywt.Wavelet):
-    """pywt.dwt2 of ``held[0]`` (rows first, then columns: dwtn's order, so the same
-    numbers), dropping the input and each half-way band as soon as it is used: the
-    peak is twice the input instead of three times (``held`` is emptied, so the
-    caller's reference goes too)."""
-    lo, hi = pywt.dwt(held.pop(), w, mode=MODE, axis=0)
-    cA, cV = pywt.dwt(lo, w, mode=MODE, axis=1)
-    del lo
-    cH, cD = pywt.dwt(hi, w, mode=MODE, axis=1)
-    return cA, (cH, cV, cD)
+    """pywt.dwt2 of ``held[0]``, the same numbers (:mod:`heightmesh.dwt`), dropping the
+    input as soon as it is used (``held`` is emptied, so the caller's reference goes
+    too): no half-way array of the input's size is made."""
+    from .dwt import dwt2_level
+
+    return dwt2_level(held.pop(), w)
 
 
 def _decompose(held: list, w: pywt.Wavelet, M: int, P: int, shape, layout: _Layout):
@@ -436,8 +441,10 @@ def _decompose(held: list, w: pywt.Wavelet, M: int, P: int, shape, layout: _Layo
         tl, th = layout.t_lo[m], layout.t_hi[m]
 
         def place(band, t0, t1):
-            b = _resample(band, 0, t0, q, ny)
-            return _resample(b, 1, t1, q, nx)
+            from .dwt import place
+
+            return place(band, _neighbours(band.shape[0], t0, q, ny),
+                         _neighbours(band.shape[1], t1, q, nx))
 
         d1 = place(cV, tl, th)  # ψ along x (axis 1), φ along y
         d2 = place(cH, th, tl)  # φ along x, ψ along y
