@@ -257,3 +257,29 @@ def scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop):
     is above ``stop`` (the fast scan of larger ones stops by itself). Below ``stop``
     the result is the scan's, to the bit."""
     return _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, stop)
+
+
+@helper
+def exact_error_at(z, zs, ncols, ra, ca, rb, cb, rc, cc, r, c):
+    """The evaluator's error at sample (r, c) under triangle (a, b, c), the same
+    value bit for bit as :func:`exact_scan` finds there; -1 when the sample is
+    outside the closed triangle, invalid (NaN in ``zs``) or the triangle is
+    degenerate. A lower bound of the triangle's error from one sample, for tests
+    that reject before they scan."""
+    r = np.int64(r)
+    c = np.int64(c)
+    v = zs[r * ncols + c]
+    if v != v:
+        return -1.0
+    r0, c0, z0, r1, c1, z1, r2, c2, z2 = _sort3(
+        np.int64(ra), np.int64(ca), z[ra * ncols + ca], np.int64(rb), np.int64(cb),
+        z[rb * ncols + cb], np.int64(rc), np.int64(cc), z[rc * ncols + cc])
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area == 0:
+        return -1.0
+    w0 = sg * ((r2 - r1) * (c - c1) - (c2 - c1) * (r - r1))
+    w1 = sg * ((r0 - r2) * (c - c2) - (c0 - c2) * (r - r2))
+    w2 = sg * ((r1 - r0) * (c - c0) - (c1 - c0) * (r - r0))
+    if w0 < 0 or w1 < 0 or w2 < 0:
+        return -1.0
+    return abs(_interp(z0, z1, z2, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r, c) - v)
