@@ -101,16 +101,25 @@ def _span(alpha, beta, lo, hi):
 
 
 @helper(inline="always")
-def _row(r, s, r0, c0, r1, c1, r2, c2, lo, hi):
-    """Row ``r`` of a triangle: the edge functions w0 = E(v1, v2, p), w1 = E(v2, v0, p),
-    w2 = E(v0, v1, p) (times ``s``) as a*c + b along the row, and the columns [lo, hi]
-    where all three are >= 0 (the samples the triangle covers on that row)."""
+def _edges(r, s, r0, c0, r1, c1, r2, c2):
+    """A triangle's edge functions w0 = E(v1, v2, p), w1 = E(v2, v0, p),
+    w2 = E(v0, v1, p) (times ``s``) on row ``r``, as a*c + b along the row:
+    (a0, b0, a1, b1, a2, b2). A row down, each b changes by -s times its edge's
+    column extent (c2 - c1, c0 - c2, c1 - c0)."""
     a0 = s * (r2 - r1)
     b0 = s * (-(r2 - r1) * c1 - (c2 - c1) * (r - r1))
     a1 = s * (r0 - r2)
     b1 = s * (-(r0 - r2) * c2 - (c0 - c2) * (r - r2))
     a2 = s * (r1 - r0)
     b2 = s * (-(r1 - r0) * c0 - (c1 - c0) * (r - r0))
+    return a0, b0, a1, b1, a2, b2
+
+
+@helper(inline="always")
+def _row(r, s, r0, c0, r1, c1, r2, c2, lo, hi):
+    """Row ``r`` of a triangle: its edge functions (:func:`_edges`) and the columns
+    [lo, hi] where all three are >= 0 (the samples the triangle covers on that row)."""
+    a0, b0, a1, b1, a2, b2 = _edges(r, s, r0, c0, r1, c1, r2, c2)
     lo, hi = _span(a0, b0, lo, hi)
     lo, hi = _span(a1, b1, lo, hi)
     lo, hi = _span(a2, b2, lo, hi)

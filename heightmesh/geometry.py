@@ -13,7 +13,7 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 from .jit import helper
 
-from .evaluation import _interp, _row, _setup, _sort3
+from .evaluation import _edges, _interp, _row, _setup, _sort3
 
 # The fast scan's error differs from the evaluator's by less than
 # DELTA_PER_HEIGHT * (largest |height|); docs/method.md derives the bound.
@@ -122,16 +122,16 @@ def exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     for r in range(rmin, rmax + 1):
         a0, b0, a1, b1, a2, b2, lo, hi = _row(r, sg, r0, c0, r1, c1, r2, c2, cmin0,
                                                cmax0)
-        base = r * ncols
-        for c in range(lo, hi + 1):
-            v = zs[base + c]
+        for k in range(r * ncols + lo, r * ncols + hi + 1):  # flat sample indices
+            v = zs[k]
             if v != v:
                 continue
+            c = k - r * ncols
             e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, a0 * c + b0, a1 * c + b1,
                             a2 * c + b2, area, r, c) - v)
             if e > best:
                 best = e
-                worst = base + c
+                worst = k
                 if best > stop:
                     return best, worst
     return best, worst
@@ -155,13 +155,7 @@ def exact_box_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     rmax = max(r0, max(r1, r2))
     cmin = min(c0, min(c1, c2))
     cmax = max(c0, max(c1, c2))
-    # w_k = a_k * c + b_k along a row (evaluation._row's edge functions)
-    a0 = sg * (r2 - r1)
-    a1 = sg * (r0 - r2)
-    a2 = sg * (r1 - r0)
-    b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (rmin - r1))
-    b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (rmin - r2))
-    b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (rmin - r0))
+    a0, b0, a1, b1, a2, b2 = _edges(rmin, sg, r0, c0, r1, c1, r2, c2)
     d0 = sg * (c2 - c1)
     d1 = sg * (c0 - c2)
     d2 = sg * (c1 - c0)

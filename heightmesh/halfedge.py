@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from .jit import helper, kernel
 
-from .evaluation import _row, _setup
+from .evaluation import _edges, _row, _setup
 from .geometry import exact_scan, orient, scan, scan_delta
 
 # a triangle's record TI[t]: its vertices (CCW in (col, -row)), the twins of its
@@ -595,12 +595,7 @@ def _tri_sse(z, ncols, TI, VI, t):
     g1 = (z1 - z0) / area
     g2 = (z2 - z0) / area
     if (rmax - rmin + 1) * (cmax0 - cmin0 + 1) <= 64:
-        a0 = sg * (r2 - r1)
-        a1 = sg * (r0 - r2)
-        a2 = sg * (r1 - r0)
-        b0 = sg * (-(r2 - r1) * c1 - (c2 - c1) * (rmin - r1))
-        b1 = sg * (-(r0 - r2) * c2 - (c0 - c2) * (rmin - r2))
-        b2 = sg * (-(r1 - r0) * c0 - (c1 - c0) * (rmin - r0))
+        a0, b0, a1, b1, a2, b2 = _edges(rmin, sg, r0, c0, r1, c1, r2, c2)
         for r in range(rmin, rmax + 1):
             w0 = a0 * cmin0 + b0
             w1 = a1 * cmin0 + b1
