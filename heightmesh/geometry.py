@@ -114,6 +114,60 @@ def exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
 
 
 @helper
+def exact_box_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
+    """:func:`exact_scan_until` for a triangle with a small bounding box, to the bit:
+    the same samples in the same order, with the same arithmetic, but each row's
+    covered span found by stepping the three edge functions across the box
+    instead of three integer divisions a row (which cost more than a small row)."""
+    za = z[r0 * ncols + c0]
+    zb = z[r1 * ncols + c1]
+    zc = z[r2 * ncols + c2]
+    r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
+    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    if area == 0:
+        return 0.0, -1
+    rmin = min(r0, min(r1, r2))
+    rmax = max(r0, max(r1, r2))
+    cmin = min(c0, min(c1, c2))
+    cmax = max(c0, max(c1, c2))
+    # the edge functions of _row, as a * c + b on row r; b steps by d each row
+    a0 = sg * (r2 - r1)
+    a1 = sg * (r0 - r2)
+    a2 = sg * (r1 - r0)
+    d0 = -sg * (c2 - c1)
+    d1 = -sg * (c0 - c2)
+    d2 = -sg * (c1 - c0)
+    w0r = a0 * cmin + sg * (-(r2 - r1) * c1 - (c2 - c1) * (rmin - r1))
+    w1r = a1 * cmin + sg * (-(r0 - r2) * c2 - (c0 - c2) * (rmin - r2))
+    w2r = a2 * cmin + sg * (-(r1 - r0) * c0 - (c1 - c0) * (rmin - r0))
+    best = 0.0
+    worst = -1
+    for r in range(rmin, rmax + 1):
+        w0 = w0r
+        w1 = w1r
+        w2 = w2r
+        base = r * ncols
+        for c in range(cmin, cmax + 1):
+            if w0 >= 0 and w1 >= 0 and w2 >= 0:
+                v = zs[base + c]
+                if v == v:
+                    e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r,
+                                    c) - v)
+                    if e > best:
+                        best = e
+                        worst = base + c
+                        if best > stop:
+                            return best, worst
+            w0 += a0
+            w1 += a1
+            w2 += a2
+        w0r += d0
+        w1r += d1
+        w2r += d2
+    return best, worst
+
+
+@helper
 def exact_scan(z, zs, ncols, r0, c0, r1, c1, r2, c2):
     """:func:`exact_scan_until` to the end: the largest error and its sample."""
     return exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, np.inf)
@@ -132,7 +186,7 @@ def _scan(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, bound, stop, exact_stop):
             max(ca, max(cb, cc)) - min(ca, min(cb, cc)) + 1) <= EXACT_BOX:
         # a small triangle: the set-up dominates, and the evaluator's own
         # arithmetic costs no more (and breaks ties as the evaluator does)
-        return exact_scan_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, exact_stop)
+        return exact_box_scan_until(z, zs, ncols, ra, ca, rb, cb, rc, cc, exact_stop)
     za = z[ra * ncols + ca]
     zb = z[rb * ncols + cb]
     zc = z[rc * ncols + cc]
