@@ -17,7 +17,10 @@ from .halfedge import (
     MAXPOLY, NFREE, NLIVE, NT, NV, NVLIVE, TA, TSTAMP, VC, VHE, VR, org, prv, removable_star, star,
     twin,
 )
-from .removal import MIN_ERROR, REGULAR, new_cache, new_scratch, remove_vertex, triangulate_hole
+from .removal import (
+    MIN_ERROR, REGULAR, new_cache, new_scratch, remove_vertex, ring_geometry, ring_sides,
+    triangulate_hole,
+)
 from .swap import lower_error_swaps, swap
 
 INF = np.inf
@@ -74,38 +77,28 @@ def _vpop(key, heap, pos, hc):
 
 
 @helper
-def _probe_passes(z, ncols, VI, ring, k, v, zv, limit):
+def _probe_passes(zr, side, k, zv, limit):
     """Whether some triangle of ring vertices covers v's sample within ``limit``:
-    every fill of the hole has a triangle over v, so without one v cannot go."""
-    pr = VI[v, VR]
-    pc = VI[v, VC]
+    every fill of the hole has a triangle over v, so without one v cannot go
+    (the ring's geometry from :func:`~heightmesh.removal.ring_sides`)."""
     for i in range(k):
-        a = ring[i]
-        ra = VI[a, VR]
-        ca = VI[a, VC]
-        za = z[ra * ncols + ca]
+        za = zr[i]
         for l in range(i + 1, k):
-            b = ring[l]
-            rb = VI[b, VR]
-            cb = VI[b, VC]
-            wc = orient(ra, ca, rb, cb, pr, pc)
+            wc = side[i, l]
             if wc < 0:
                 continue
-            zb = z[rb * ncols + cb]
+            zb = zr[l]
             for j in range(l + 1, k):
-                c = ring[j]
-                rc = VI[c, VR]
-                cc = VI[c, VC]
-                wa = orient(rb, cb, rc, cc, pr, pc)
+                wa = side[l, j]
                 if wa < 0:
                     continue
-                wb = orient(rc, cc, ra, ca, pr, pc)
+                wb = -side[i, j]
                 if wb < 0:
                     continue
                 area = wa + wb + wc
                 if area <= 0:
                     continue
-                zi = (wa * za + wb * zb + wc * z[rc * ncols + cc]) / area
+                zi = (wa * za + wb * zb + wc * zr[j]) / area
                 if abs(zi - zv) <= limit:
                     return True
     return False
@@ -158,30 +151,33 @@ def _probe_error(z, zs, ncols, TI, VI, v, ring, tris, limit):
 @helper
 def _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, limit, hbound, cache):
     """The smallest maximum error v's hole can be filled with (inf if above ``limit``)."""
-    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs = scratch
+    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side = scratch
     k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
         return INF
+    ring_geometry(z, ncols, VI, ring, k, pts, zr)
+    pr = VI[v, VR]
+    pc = VI[v, VC]
     # cheap test first: whatever triangle covers v after the removal, its
     # height there lies between the ring's lowest and highest vertex
-    zv = zs[VI[v, VR] * ncols + VI[v, VC]]
+    zv = zs[pr * ncols + pc]
     if zv == zv:
         zlo = INF
         zhi = -INF
         for q in range(k):
-            zq = z[VI[ring[q], VR] * ncols + VI[ring[q], VC]]
-            zlo = min(zlo, zq)
-            zhi = max(zhi, zq)
+            zlo = min(zlo, zr[q])
+            zhi = max(zhi, zr[q])
         if zv - zhi > limit or zlo - zv > limit:
             return INF
     if not removable_star(VI, v, ring, k, closed):
         return INF
-    if zv == zv and not _probe_passes(z, ncols, VI, ring, k, v, zv, limit + delta):
-        return INF
-    pr = VI[v, VR]
-    pc = VI[v, VC]
+    if zv == zv:
+        ring_sides(pts, k, pr, pc, side)
+        if not _probe_passes(zr, side, k, zv, limit + delta):
+            return INF
     return triangulate_hole(z, zs, ncols, delta, VI, ring, k, MIN_ERROR, 1.0, 1.0, cost, choice,
-                            terr_t, worst_t, limit, hbound, cache, pr, pc, zv)
+                            terr_t, worst_t, limit, hbound, cache, pr, pc, zv, pts, zr, side,
+                            True)
 
 
 DEFERRED = 1  # a vertex's status: popped in a tile whose bounds its removal would cross

@@ -29,21 +29,49 @@ REGULAR = 2  # largest smallest angle among triangles within the bound (the clea
 @njit
 def new_scratch():
     """Work arrays of one hole filler, for holes of up to MAXPOLY sides:
-    (ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs)."""
+    (ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side);
+    pts, zr and side hold the ring's geometry (:func:`ring_geometry`, :func:`ring_sides`)."""
     return (np.empty(MAXPOLY, np.int64), np.empty(MAXPOLY, np.int64),
             np.empty((MAXPOLY, MAXPOLY), np.float64), np.empty((MAXPOLY, MAXPOLY), np.int64),
             np.empty((MAXPOLY, MAXPOLY), np.float64), np.empty((MAXPOLY, MAXPOLY), np.int64),
             np.empty((MAXPOLY, 3), np.int64), np.empty((MAXPOLY, MAXPOLY), np.int64),
-            np.empty((4, MAXPOLY), np.int64), np.empty((2, 2 * MAXPOLY), np.int64))
+            np.empty((4, MAXPOLY), np.int64), np.empty((2, 2 * MAXPOLY), np.int64),
+            np.empty((2, MAXPOLY), np.int64), np.empty(MAXPOLY, np.float64),
+            np.empty((MAXPOLY, MAXPOLY), np.int64))
 
 
 @helper
-def _tri_ok(VI, ring, k, i, j, l):
+def ring_geometry(z, ncols, VI, ring, k, pts, zr):
+    """The ring's samples (rows pts[0], columns pts[1]) and heights, read once for the
+    many triangles of ring vertices a fill looks at."""
+    for q in range(k):
+        v = ring[q]
+        r = VI[v, VR]
+        c = VI[v, VC]
+        pts[0, q] = r
+        pts[1, q] = c
+        zr[q] = z[r * ncols + c]
+
+
+@helper
+def ring_sides(pts, k, pr, pc, side):
+    """side[x, y] (x < y) = orient(ring[x], ring[y], (pr, pc)): the edge functions of
+    every triangle of ring vertices at the removed vertex's sample from k²/2 tests
+    (orient is exactly antisymmetric: ring[y], ring[x] gives -side[x, y])."""
+    for x in range(k):
+        rx = pts[0, x]
+        cx = pts[1, x]
+        for y in range(x + 1, k):
+            side[x, y] = orient(rx, cx, pts[0, y], pts[1, y], pr, pc)
+
+
+@helper
+def _tri_ok(pts, ring, k, i, j, l):
     """Triangle (ring[i], ring[j], ring[l]) strictly CCW and free of other ring vertices."""
     a = ring[i]
     b = ring[j]
     c = ring[l]
-    ra, ca, rb, cb, rc, cc = VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC]
+    ra, ca, rb, cb, rc, cc = pts[0, i], pts[1, i], pts[0, j], pts[1, j], pts[0, l], pts[1, l]
     if orient(ra, ca, rb, cb, rc, cc) <= 0:
         return False
     for q in range(k):
@@ -52,8 +80,8 @@ def _tri_ok(VI, ring, k, i, j, l):
         w = ring[q]
         if w == a or w == b or w == c:
             continue
-        rw = VI[w, VR]
-        cw = VI[w, VC]
+        rw = pts[0, q]
+        cw = pts[1, q]
         if (orient(ra, ca, rb, cb, rw, cw) >= 0 and orient(rb, cb, rc, cc, rw, cw) >= 0
                 and orient(rc, cc, ra, ca, rw, cw) >= 0):
             return False
@@ -102,22 +130,21 @@ def cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit):
 
 
 @helper
-def _probe_error(z, ncols, VI, a, b, c, pr, pc, pz):
-    """The plane error at sample (pr, pc) of height pz in triangle (a, b, c), or
-    -1 when the sample is outside it or the triangle is not CCW."""
-    ra, ca, rb, cb, rc, cc = VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC]
-    wa = orient(rb, cb, rc, cc, pr, pc)
-    wb = orient(rc, cc, ra, ca, pr, pc)
-    wc = orient(ra, ca, rb, cb, pr, pc)
+def probe_at(zr, side, i, l, j, pz):
+    """The plane error at the removed vertex's sample (height pz) in triangle
+    (ring[i], ring[l], ring[j]), i < l < j, from :func:`ring_sides`; -1 when the
+    sample is outside it or the triangle is not CCW."""
+    wa = side[l, j]
+    wb = -side[i, j]
+    wc = side[i, l]
     if wa < 0 or wb < 0 or wc < 0 or wa + wb + wc <= 0:
         return -1.0
-    zi = (wa * z[ra * ncols + ca] + wb * z[rb * ncols + cb] + wc * z[rc * ncols + cc]) / (wa + wb + wc)
-    return abs(zi - pz)
+    return abs((wa * zr[i] + wb * zr[l] + wc * zr[j]) / (wa + wb + wc) - pz)
 
 
 @helper
 def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choice, terr_t,
-                     worst_t, limit, hbound, cache, pr, pc, pz):
+                     worst_t, limit, hbound, cache, pr, pc, pz, pts, zr, side, ready):
     """Best triangulation of the polygon ring[0..k-1] (CCW) by dynamic programming.
 
     ``mode`` is MIN_ERROR, DELAUNAY or REGULAR (see the constants). In MIN_ERROR
@@ -126,8 +153,9 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
     [i, j] for the triangle on ring edge i-j (not in DELAUNAY). A sample
     (pr, pc) of height pz (the removed vertex's; pr < 0 for none) is tried
     first in every candidate triangle: its error there bounds the triangle's
-    from below. Returns the optimal max cost (inf if no
-    valid triangulation).
+    from below. Returns the optimal max cost (inf if no valid
+    triangulation). ``ready``: pts, zr (and side, with a sample) hold the ring's
+    geometry already (:func:`ring_geometry`, :func:`ring_sides`).
     """
     for i in range(k):
         for j in range(k):
@@ -136,6 +164,10 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
     for i in range(k - 1):
         cost[i, i + 1] = -INF
     probe = pr >= 0 and pz == pz and mode != DELAUNAY
+    if not ready:
+        ring_geometry(z, ncols, VI, ring, k, pts, zr)
+        if probe:
+            ring_sides(pts, k, pr, pc, side)
     plimit = limit + delta
     for gap in range(2, k):
         for i in range(0, k - gap):
@@ -148,42 +180,44 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                 sub = max(cost[i, l], cost[l, j])
                 if sub >= best:
                     continue
-                a = ring[i]
-                b = ring[l]
-                c = ring[j]
                 # cheap tests first, the triangle's validity (O(k)) and its scan last
+                ra = pts[0, i]
+                ca = pts[1, i]
+                rb = pts[0, l]
+                cb = pts[1, l]
+                rc = pts[0, j]
+                cc = pts[1, j]
                 tc = 0.0
                 if mode != MIN_ERROR:
                     # the angle: a triangle that cannot beat the best fill so far
                     # is not looked at further
-                    tc = max_cos(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
-                                  VI[c, VC], sx, sy)
+                    tc = max_cos(ra, ca, rb, cb, rc, cc, sx, sy)
                     if max(sub, tc) >= best:
                         continue
                 if probe:
                     # the removed vertex's own sample: a triangle it rules out is
                     # not scanned, nor one it shows cannot beat the best so far
-                    pe = _probe_error(z, ncols, VI, a, b, c, pr, pc, pz)
+                    pe = probe_at(zr, side, i, l, j, pz)
                     if pe > plimit:
                         continue
                     if mode == MIN_ERROR and max(sub, pe - 2.0 * delta) >= best:
                         continue
-                if not _tri_ok(VI, ring, k, i, l, j):
+                if not _tri_ok(pts, ring, k, i, l, j):
                     continue
                 ev = 0.0
                 w = -1
                 if mode != DELAUNAY:
                     if cache[0].shape[0] > 0:
-                        ev, w = cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound,
-                                            limit)
+                        ev, w = cached_scan(cache, z, zs, ncols, delta, VI, ring[i], ring[l],
+                                            ring[j], hbound, limit)
                     else:
                         # the scan may stop once the triangle is surely out: above the
                         # limit, or (smallest error) above the best fill so far
                         stop = limit
                         if mode == MIN_ERROR and best < stop:
                             stop = best
-                        ev, w = scan_until(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR],
-                                           VI[b, VC], VI[c, VR], VI[c, VC], hbound, stop)
+                        ev, w = scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, hbound,
+                                           stop)
                     if ev > limit:
                         continue
                 if mode == MIN_ERROR:
@@ -241,7 +275,7 @@ def remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, m
     :func:`~heightmesh.halfedge.star` left it in the scratch ring and triangles,
     or k < 0 to walk it here.
     """
-    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs = scratch
+    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side = scratch
     if k < 0:
         k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
@@ -253,7 +287,8 @@ def remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, m
     pr = VI[v, VR]
     pc = VI[v, VC]
     best = triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choice,
-                            terr_t, worst_t, limit, hbound, cache, pr, pc, zs[pr * ncols + pc])
+                            terr_t, worst_t, limit, hbound, cache, pr, pc, zs[pr * ncols + pc],
+                            pts, zr, side, False)
     if best == INF:
         return False
     if mode == MIN_ERROR and bound >= 0.0 and best > bound:
