@@ -14,8 +14,8 @@ from .jit import helper, kernel
 
 from .geometry import orient
 from .halfedge import (
-    MAXPOLY, NFREE, NLIVE, NT, NV, NVLIVE, TA, TSTAMP, VC, VHE, VR, org, prv, removable_star, star,
-    twin,
+    MAXPOLY, NFREE, NLIVE, NT, NV, NVLIVE, TA, TSTAMP, VC, VHE, VR, heap_insert, heap_pop, org,
+    prv, removable_star, star, twin,
 )
 from .removal import (
     MIN_ERROR, REGULAR, new_cache, new_scratch, remove_vertex, ring_geometry, ring_sides,
@@ -28,52 +28,19 @@ TILED = True
 
 
 @helper(inline="always")
-def _vless(key, a, b):
-    return key[a] < key[b] or (key[a] == key[b] and a < b)
+def _queue(hkey, htie, heap, pos, hc, v, c):
+    """Queue vertex v at cost c: halfedge's max-heap keyed by -c with v as the tie,
+    so the cheapest removal comes first and equal costs go lowest vertex first."""
+    heap_insert(hkey, htie, heap, pos, hc[0], v, -c, v)
+    hc[0] += 1
 
 
-@helper
-def _vpush(key, heap, pos, hc, v):
-    i = hc[0]
-    hc[0] = i + 1
-    while i > 0:
-        p = (i - 1) >> 1
-        y = heap[p]
-        if not _vless(key, v, y):
-            break
-        heap[i] = y
-        pos[y] = i
-        i = p
-    heap[i] = v
-    pos[v] = i
-
-
-@helper
-def _vpop(key, heap, pos, hc):
-    top = heap[0]
-    pos[top] = -1
-    n = hc[0] - 1
-    hc[0] = n
-    if n == 0:
-        return top
-    x = heap[n]
-    i = 0
-    while True:
-        l = 2 * i + 1
-        if l >= n:
-            break
-        m = l
-        if l + 1 < n and _vless(key, heap[l + 1], heap[l]):
-            m = l + 1
-        y = heap[m]
-        if not _vless(key, y, x):
-            break
-        heap[i] = y
-        pos[y] = i
-        i = m
-    heap[i] = x
-    pos[x] = i
-    return top
+@helper(inline="always")
+def _unqueue(hkey, htie, heap, pos, hc):
+    """The queued vertex of smallest cost, taken off the queue."""
+    v = heap_pop(hkey, htie, heap, pos, hc[0])
+    hc[0] -= 1
+    return v
 
 
 @helper
@@ -210,8 +177,8 @@ def _local(TI, VI, v, ring, tris, k, closed, box):
 
 @helper
 def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy, max_live,
-            hole_mode, hbound, cands, key, pos, heap, hc, dirty, status, box, scratch, cache,
-            quick):
+            hole_mode, hbound, cands, hkey, htie, pos, heap, hc, dirty, status, box, scratch,
+            cache, quick):
     """Greedy bound-keeping vertex removal over the candidates ``cands``: the
     vertex whose hole can be filled with the smallest maximum error goes first;
     its neighbours are costed again when their turn comes. With a ``box``
@@ -233,20 +200,18 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
         else:
             c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
         if c <= bound and c < INF:
-            key[v] = c
-            _vpush(key, heap, pos, hc, v)
+            _queue(hkey, htie, heap, pos, hc, v, c)
     removed = 0
     while hc[0] > 0:
         if max_live > 0 and cnt[NLIVE] <= max_live:
             break
-        v = _vpop(key, heap, pos, hc)
+        v = _unqueue(hkey, htie, heap, pos, hc)
         if dirty[v]:
             # its star changed since it was costed: cost it again, queue it again
             dirty[v] = 0
             c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
             if c <= bound and c < INF:
-                key[v] = c
-                _vpush(key, heap, pos, hc, v)
+                _queue(hkey, htie, heap, pos, hc, v, c)
             continue
         k, closed = star(TI, VI, v, ring, tris)
         if k < 3:
@@ -273,15 +238,14 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
                     c = _removal_cost(z, zs, ncols, delta, TI, VI, w, scratch, bound, hbound,
                                       cache)
                     if c <= bound and c < INF:
-                        key[w] = c
-                        _vpush(key, heap, pos, hc, w)
+                        _queue(hkey, htie, heap, pos, hc, w, c)
     return removed
 
 
 @njit
 def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
-          hole_mode, hbound, cands, tstart, vstart, ti, boxes, status, key, pos, dirty, heap,
-          gfree, counts, quick):
+          hole_mode, hbound, cands, tstart, vstart, ti, boxes, status, hkey, htie, pos, dirty,
+          heap, gfree, counts, quick):
     """One tile of :func:`_tile_phase`, with its own work arrays and counters."""
     a = tstart[ti]
     b = tstart[ti + 1]
@@ -297,8 +261,8 @@ def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max
     lcnt[NFREE] = 0
     hc = np.zeros(1, np.int64)
     counts[3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed, sx, sy,
-                        max_live, hole_mode, hbound, cands[a:b], key, pos, heap[h0:h1], hc, dirty,
-                        status, boxes[ti], scratch, cache, quick)
+                        max_live, hole_mode, hbound, cands[a:b], hkey[h0:h1], htie[h0:h1], pos,
+                        heap[h0:h1], hc, dirty, status, boxes[ti], scratch, cache, quick)
     counts[0] = lcnt[NLIVE] - cnt[NLIVE]
     counts[1] = lcnt[NVLIVE] - cnt[NVLIVE]
     counts[2] = lcnt[NFREE]
@@ -315,11 +279,12 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     ones and the counters are merged in tile order afterwards. ``max_live`` (one
     tile only: --max-triangles) stops once at most that many triangles are left."""
     nv = cnt[NV]
-    key = np.full(nv, INF)
     pos = np.full(nv, -1, np.int32)
     dirty = np.zeros(nv, np.uint8)
     nall = vstart[vstart.shape[0] - 1]
     heap = np.zeros(nall + 1, np.int32)
+    hkey = np.zeros(nall + 1)
+    htie = np.zeros(nall + 1, np.int32)
     nt = tiles.shape[0]
     counts = np.zeros((nt, 4), np.int64)
     gfree = np.empty(2 * nall + 2 * MAXPOLY * (vstart.shape[0] + 1), np.int32)
@@ -327,8 +292,8 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
         # the body is a function: numba hoists array allocations written in a
         # prange loop out of it, which would share them between threads
         _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
-              hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, key, pos, dirty,
-              heap, gfree, counts[it], quick)
+              hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, hkey, htie, pos,
+              dirty, heap, gfree, counts[it], quick)
     removed = 0
     for it in range(nt):
         ti = tiles[it]

@@ -440,14 +440,36 @@ def heap_down(hkey, htie, heap, hpos, n, i):
 
 
 @helper
-def heap_push(hkey, htie, heap, hpos, cnt, t, key, tie):
-    n = cnt[NHEAP]
+def heap_insert(hkey, htie, heap, hpos, n, t, key, tie):
+    """Put t with (key, tie) into a heap of n entries (n + 1 after)."""
     heap[n] = t
     hkey[n] = key
     htie[n] = tie
     hpos[t] = n
-    cnt[NHEAP] = n + 1
     heap_up(hkey, htie, heap, hpos, n)
+
+
+@helper
+def heap_pop(hkey, htie, heap, hpos, n):
+    """Take the top entry of a heap of n > 0 entries (n - 1 after); returns it."""
+    top = heap[0]
+    hpos[top] = -1
+    n -= 1
+    if n > 0:
+        y = heap[n]
+        heap[0] = y
+        hkey[0] = hkey[n]
+        htie[0] = htie[n]
+        hpos[y] = 0
+        heap_down(hkey, htie, heap, hpos, n, 0)
+    return top
+
+
+@helper
+def heap_push(hkey, htie, heap, hpos, cnt, t, key, tie):
+    n = cnt[NHEAP]
+    cnt[NHEAP] = n + 1
+    heap_insert(hkey, htie, heap, hpos, n, t, key, tie)
 
 
 @helper
