@@ -417,13 +417,21 @@ def _resample(arr: np.ndarray, axis: int, t: float, start: int, count: int) -> n
     return np.where(np.abs(b) > np.abs(a), b, a)
 
 
+# below this many samples PyWavelets' own dwt2 costs less than loading the kernel
+# (about 0.07 s, once a process): a small raster's analysis keeps to PyWavelets
+DWT_KERNEL_SAMPLES = 1 << 19
+
+
 def _dwt2_owned(held: list, w: pywt.Wavelet):
-    """pywt.dwt2 of ``held[0]``, the same numbers (:mod:`heightmesh.dwt`), dropping the
-    input as soon as it is used (``held`` is emptied, so the caller's reference goes
-    too): no half-way array of the input's size is made."""
+    """pywt.dwt2 of ``held[0]``, the same numbers (:mod:`heightmesh.dwt` for a large
+    array), dropping the input as soon as it is used (``held`` is emptied, so the
+    caller's reference goes too): no half-way array of the input's size is made."""
+    x = held.pop()
+    if x.size < DWT_KERNEL_SAMPLES:
+        return pywt.dwt2(x, w, mode=MODE)
     from .dwt import dwt2_level
 
-    return dwt2_level(held.pop(), w)
+    return dwt2_level(x, w)
 
 
 def _decompose(held: list, w: pywt.Wavelet, M: int, P: int, shape, layout: _Layout):
