@@ -417,9 +417,11 @@ def _resample(arr: np.ndarray, axis: int, t: float, start: int, count: int) -> n
     return np.where(np.abs(b) > np.abs(a), b, a)
 
 
-# below this many samples PyWavelets' own dwt2 costs less than loading the kernel
-# (about 0.07 s, once a process): a small raster's analysis keeps to PyWavelets
-DWT_KERNEL_SAMPLES = 1 << 19
+# a padded array this small keeps to PyWavelets' own dwt2 (the same numbers): the
+# kernel's load, about 0.07 s once a process, is then most of a small command's
+# analysis; from here up the loaded kernel wins (crater's 211k samples: 16 ms
+# against PyWavelets' 21 ms in process)
+DWT_KERNEL_SAMPLES = 1 << 16
 
 
 def _dwt2_owned(held: list, w: pywt.Wavelet):
