@@ -74,6 +74,43 @@ def _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, e0)
     return npend
 
 
+
+@helper
+def _settle_triangle_split(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, t0,
+                           t1, t2, legal):
+    """The three triangles a split made pend their scan and, with ``legal``, have
+    their outer edges (edge 0 of each) flipped to Delaunay; returns the pending count."""
+    npend = _pend(hpos, pend, npend, t0)
+    npend = _pend(hpos, pend, npend, t1)
+    npend = _pend(hpos, pend, npend, t2)
+    if legal:
+        for g in (4 * t0, 4 * t1, 4 * t2):
+            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, g)
+    return npend
+
+
+@helper
+def _settle_edge_split(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, t0, t1,
+                       t2, t3, legal):
+    """:func:`_settle_triangle_split` for the two or four triangles an edge split made
+    (t2 < 0 on a border edge); their outer edges are 2, 1, 2, 1."""
+    npend = _pend(hpos, pend, npend, t0)
+    npend = _pend(hpos, pend, npend, t1)
+    if t2 >= 0:
+        npend = _pend(hpos, pend, npend, t2)
+        npend = _pend(hpos, pend, npend, t3)
+    if legal:
+        npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
+                          4 * t0 + 2)
+        npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
+                          4 * t1 + 1)
+        if t2 >= 0:
+            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
+                              4 * t2 + 2)
+            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
+                              4 * t3 + 1)
+    return npend
+
 @helper
 def _queue(TI, terr, cnt, hkey, htie, heap, hpos, bound):
     """The completion's queue: every live triangle above the bound."""
@@ -123,32 +160,16 @@ def _complete(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, hkey, htie, hea
         if on == 0:
             _drop(hkey, htie, heap, hpos, cnt, t)
             t0, t1, t2 = split_triangle(TI, VI, free, cnt, t, v)
-            npend = _pend(hpos, pend, npend, t0)
-            npend = _pend(hpos, pend, npend, t1)
-            npend = _pend(hpos, pend, npend, t2)
-            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, 4 * t0)
-            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, 4 * t1)
-            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, 4 * t2)
+            npend = _settle_triangle_split(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend,
+                                           stack, t0, t1, t2, True)
         else:
             f = twin(TI, e)
             _drop(hkey, htie, heap, hpos, cnt, t)
             if f >= 0:
                 _drop(hkey, htie, heap, hpos, cnt, f >> 2)
             t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, e, v)
-            npend = _pend(hpos, pend, npend, t0)
-            npend = _pend(hpos, pend, npend, t1)
-            if t2 >= 0:
-                npend = _pend(hpos, pend, npend, t2)
-                npend = _pend(hpos, pend, npend, t3)
-            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
-                              4 * t0 + 2)
-            npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
-                              4 * t1 + 1)
-            if t2 >= 0:
-                npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
-                                  4 * t2 + 2)
-                npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
-                                  4 * t3 + 1)
+            npend = _settle_edge_split(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend,
+                                       stack, t0, t1, t2, t3, True)
         # flush: scan the survivors, queue those above the bound
         for i in range(npend):
             u = pend[i]
@@ -190,29 +211,12 @@ def _insert(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, flats, bound, leg
         npend = 0
         if on == 0:
             t0, t1, t2 = split_triangle(TI, VI, free, cnt, t, v)
-            npend = _pend(hpos, pend, npend, t0)
-            npend = _pend(hpos, pend, npend, t1)
-            npend = _pend(hpos, pend, npend, t2)
-            if legal:
-                for g in (4 * t0, 4 * t1, 4 * t2):
-                    npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack, g)
+            npend = _settle_triangle_split(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend,
+                                           stack, t0, t1, t2, legal)
         else:
             t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, 4 * t + k, v)
-            npend = _pend(hpos, pend, npend, t0)
-            npend = _pend(hpos, pend, npend, t1)
-            if t2 >= 0:
-                npend = _pend(hpos, pend, npend, t2)
-                npend = _pend(hpos, pend, npend, t3)
-            if legal:
-                npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
-                                  4 * t0 + 2)
-                npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
-                                  4 * t1 + 1)
-                if t2 >= 0:
-                    npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
-                                      4 * t2 + 2)
-                    npend = _legalize(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend, stack,
-                                      4 * t3 + 1)
+            npend = _settle_edge_split(TI, VI, free, cnt, hkey, htie, heap, hpos, pend, npend,
+                                       stack, t0, t1, t2, t3, legal)
         for q in range(npend):
             u = pend[q]
             if hpos[u] != PENDING:

@@ -98,6 +98,18 @@ def new_cache(bits):
             np.zeros(n, np.int64))
 
 
+@helper(inline="always")
+def _ascending(x, y, w):
+    """Three numbers in ascending order."""
+    if x > y:
+        x, y = y, x
+    if y > w:
+        y, w = w, y
+        if x > y:
+            x, y = y, x
+    return x, y, w
+
+
 @helper
 def cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit):
     """:func:`~heightmesh.geometry.scan` of triangle (a, b, c) stopping at ``limit``,
@@ -107,13 +119,7 @@ def cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit):
     if n == 0:
         return scan(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
                     VI[c, VC], hbound, limit)
-    x, y, w = a, b, c
-    if x > y:
-        x, y = y, x
-    if y > w:
-        y, w = w, y
-        if x > y:
-            x, y = y, x
+    x, y, w = _ascending(a, b, c)
     k1 = (np.int64(x) << 32) | np.int64(y)
     h = (np.uint64(k1) * np.uint64(0x9E3779B97F4A7C15)
          + np.uint64(w) * np.uint64(0xC2B2AE3D27D4EB4F)) >> np.uint64(40)
@@ -425,14 +431,7 @@ def sym3_eigvals(a00, a01, a02, a11, a12, a22):
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     q = (a00 + a11 + a22) / 3.0
     if p1 <= 1e-300:
-        x, y, w = a00, a11, a22
-        if x > y:
-            x, y = y, x
-        if y > w:
-            y, w = w, y
-            if x > y:
-                x, y = y, x
-        return x, y, w
+        return _ascending(a00, a11, a22)
     p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
     p = np.sqrt(p2 / 6.0)
     b00 = (a00 - q) / p

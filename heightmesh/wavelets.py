@@ -425,9 +425,9 @@ DWT_KERNEL_SAMPLES = 1 << 16
 
 
 def _dwt2_owned(held: list, w: pywt.Wavelet):
-    """pywt.dwt2 of ``held[0]``, the same numbers (:mod:`heightmesh.dwt` for a large
-    array), dropping the input as soon as it is used (``held`` is emptied, so the
-    caller's reference goes too): no half-way array of the input's size is made."""
+    """pywt.dwt2 of ``held[0]``, dropping the input as soon as it is used (``held`` is
+    emptied, so the caller's reference goes too). A large array goes to
+    :mod:`heightmesh.dwt`: the same numbers, and no half-way array of its size."""
     x = held.pop()
     if x.size < DWT_KERNEL_SAMPLES:
         return pywt.dwt2(x, w, mode=MODE)

@@ -187,15 +187,19 @@ def test_split_lands_on_a_sample_of_the_edge():
         pytest.fail("top edge not found")
 
 
-def test_split_pass_splits_active_triangles_only():
+def one_active_square():
+    """A 33² fBm's two-triangle mesh with detail energy in square (j=1, i=0) only: the
+    lower-left triangle (0,0)-(32,0)-(32,32) has its centre of mass there; the other
+    triangle's centre lies in (j=0, i=1), which stays quiet."""
     z = fbm(33, 33, seed=7)
     field, ref = refiner_for(z)
     energy = np.zeros((2, 2))
-    # the lower-left triangle (0,0)-(32,0)-(32,32) has its centre of mass in square
-    # (j=1, i=0); the other triangle's centre lies in (j=0, i=1), which stays quiet
     energy[1, 0] = 10.0
-    dominant = np.ones((2, 2), np.int8)
-    region = np.ones(z.size, np.uint8)
+    return z, field, ref, energy, np.ones((2, 2), np.int8), np.ones(z.size, np.uint8)
+
+
+def test_split_pass_splits_active_triangles_only():
+    z, field, ref, energy, dominant, region = one_active_square()
     assert split_round(ref, energy, dominant, 16.0, 1.0, region) == 1
     gm = ref.export()
     assert gm.n_vertices == 5 and gm.n_triangles == 4
@@ -211,12 +215,7 @@ def test_split_pass_splits_active_triangles_only():
 def test_split_pass_never_splits_an_edge_between_fixed_vertices():
     # the same active triangle as above, but with its three corners fixed (a tile's
     # border vertices): no edge between them may split, so the split goes inside
-    z = fbm(33, 33, seed=7)
-    field, ref = refiner_for(z)
-    energy = np.zeros((2, 2))
-    energy[1, 0] = 10.0
-    dominant = np.ones((2, 2), np.int8)
-    region = np.ones(z.size, np.uint8)
+    z, field, ref, energy, dominant, region = one_active_square()
     corners = {(0, 0), (32, 0), (32, 32), (0, 32)}
     for r, c in corners:
         ref.fixed[ref.vid[r * 33 + c]] = 1
