@@ -5,9 +5,9 @@ down the columns (axis 0) walks the array with a stride, and the two axis passes
 keep a half-way array of the raster's size. :func:`dwt2_level` makes both passes
 per output row, in parallel over rows, and gives the same coefficients bit for
 bit: every coefficient is the sum, started from 0 and taken in PyWavelets' own
-order (``downsampling_convolution_periodization``), of the same products. Zero
-taps are skipped where that is exact: a sum started at +0 never becomes −0, so
-adding a product ±0 leaves it unchanged. The layouts it does not cover (an odd
+order (``downsampling_convolution_periodization``), of the same products. The
+column pass skips zero taps, which is exact: a sum started at +0 never becomes
+−0, so adding a product ±0 leaves it unchanged. The layouts it does not cover (an odd
 length, an axis shorter than the filter) go to ``pywt.dwt2``.
 """
 from __future__ import annotations
