@@ -101,22 +101,28 @@ def min_angle(ra, ca, rb, cb, rc, cc, sx, sy):
     return np.arccos(max_cos(ra, ca, rb, cb, rc, cc, sx, sy))
 
 
-@helper
-def exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
-    """The evaluator's own arithmetic over one triangle: (max error, flat index of
-    the worst sample or -1), or as soon as one sample's error is above ``stop``, that
-    error and its sample. Samples where ``zs`` is NaN do not count."""
+@helper(inline="always")
+def _triangle(z, ncols, r0, c0, r1, c1, r2, c2):
+    """What the exact scans start from: the vertices in the evaluator's (row, col)
+    order with their heights, the twice-area and its sign, and the bounding box."""
     za = z[r0 * ncols + c0]
     zb = z[r1 * ncols + c1]
     zc = z[r2 * ncols + c2]
     r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
     area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    return (r0, c0, za, r1, c1, zb, r2, c2, zc, area, sg, min(r0, min(r1, r2)),
+            max(r0, max(r1, r2)), min(c0, min(c1, c2)), max(c0, max(c1, c2)))
+
+
+@helper
+def exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
+    """The evaluator's own arithmetic over one triangle: (max error, flat index of
+    the worst sample or -1), or as soon as one sample's error is above ``stop``, that
+    error and its sample. Samples where ``zs`` is NaN do not count."""
+    r0, c0, za, r1, c1, zb, r2, c2, zc, area, sg, rmin, rmax, cmin0, cmax0 = _triangle(
+        z, ncols, r0, c0, r1, c1, r2, c2)
     if area == 0:
         return 0.0, -1
-    rmin = min(r0, min(r1, r2))
-    rmax = max(r0, max(r1, r2))
-    cmin0 = min(c0, min(c1, c2))
-    cmax0 = max(c0, max(c1, c2))
     best = 0.0
     worst = -1
     for r in range(rmin, rmax + 1):
@@ -144,17 +150,10 @@ def exact_box_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     integer edge steps instead of dividing for each row's span (a small triangle's
     scan is mostly set-up). A triangle of twice-area 1 covers its vertices only,
     whose error is zero: it needs no scan at all."""
-    za = z[r0 * ncols + c0]
-    zb = z[r1 * ncols + c1]
-    zc = z[r2 * ncols + c2]
-    r0, c0, za, r1, c1, zb, r2, c2, zc = _sort3(r0, c0, za, r1, c1, zb, r2, c2, zc)
-    area, sg = _setup(r0, c0, r1, c1, r2, c2)
+    r0, c0, za, r1, c1, zb, r2, c2, zc, area, sg, rmin, rmax, cmin, cmax = _triangle(
+        z, ncols, r0, c0, r1, c1, r2, c2)
     if area <= 1:
         return 0.0, -1
-    rmin = min(r0, min(r1, r2))
-    rmax = max(r0, max(r1, r2))
-    cmin = min(c0, min(c1, c2))
-    cmax = max(c0, max(c1, c2))
     a0, b0, a1, b1, a2, b2 = _edges(rmin, sg, r0, c0, r1, c1, r2, c2)
     d0 = sg * (c2 - c1)
     d1 = sg * (c0 - c2)
