@@ -105,12 +105,12 @@ def _mask(kind: str, rows: int, cols: int, rng: np.random.Generator) -> np.ndarr
 
 @st.composite
 def fields(draw, min_side=2, max_side=64, masks=True, quantize=False):
-    rows = draw(st.integers(min_side, max_side), label="rows")
-    cols = draw(st.integers(min_side, max_side), label="cols")
-    kind = draw(st.sampled_from(KINDS), label="kind")
-    dtype = draw(st.sampled_from(DTYPES), label="dtype")
-    mask_kind = draw(st.sampled_from(MASKS if masks else ["none"]), label="mask")
-    seed = draw(st.integers(0, 2 ** 32 - 1), label="seed")
+    rows = draw(st.integers(min_side, max_side))
+    cols = draw(st.integers(min_side, max_side))
+    kind = draw(st.sampled_from(KINDS))
+    dtype = draw(st.sampled_from(DTYPES))
+    mask_kind = draw(st.sampled_from(MASKS if masks else ["none"]))
+    seed = draw(st.integers(0, 2 ** 32 - 1))
     rng = np.random.default_rng(seed)
     z = _cast(_raw(kind, rows, cols, rng), dtype, rng)
     if quantize:
