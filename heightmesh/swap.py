@@ -169,7 +169,7 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
                 # a probe error above limit + margin means the scans would find
                 # an error above limit: no swap (2 delta: the fast scan's margin)
                 cos1 = cos2 = 0.0
-                r_th = 0.0
+                th_a = r_th = 0.0
                 if kind == LOWER:
                     limit = eb * (1.0 - 1e-12)
                     hi = limit + 2.0 * delta
@@ -204,6 +204,11 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
                         limit = np.inf
                     if bound >= 0.0:
                         limit = min(limit, max(bound, eb))
+                    # an exact pair (eb = 0) with limit 0 can only swap to an exact
+                    # pair, R_eps = 1: then the angles alone decide (flat ground)
+                    if (eb == 0.0 and limit == 0.0
+                            and not alpha * r_th + (1.0 - alpha) > 1.0 + XI_EPS):
+                        continue
                     if limit < np.inf:
                         hi = limit + 2.0 * delta
                         if lprobe < 0.0:
@@ -228,8 +233,9 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
                         continue
                 t1, t2 = _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2)
                 if kind == XI:
-                    ang[t1] = np.arccos(cos1)  # min_angle's value
-                    ang[t2] = np.arccos(cos2)
+                    # min_angle's values; th_a is already that of the larger cosine
+                    ang[t1] = th_a if cos1 >= cos2 else np.arccos(cos1)
+                    ang[t2] = th_a if cos2 >= cos1 else np.arccos(cos2)
                 made[t1] = step
                 made[t2] = step
                 _mark(TI, sweep, t1, rnd + 1)
