@@ -15,8 +15,8 @@ from .jit import helper, kernel
 
 from .geometry import incircle, max_cos, orient, scan, scan_until
 from .halfedge import (
-    MAXPOLY, NV, NVLIVE, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
-    link, make_tri, quad, removable_star, set_error, star, twin,
+    MAXPOLY, NT, NV, NVLIVE, TA, TB, TC, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge,
+    flip, kill_tri, link, make_tri, quad, removable_star, set_error, star, twin,
 )
 
 INF = np.inf
@@ -426,14 +426,23 @@ def _normal(z, ncols, TI, VI, t, sx, sy):
 
 
 @helper
-def sym3_eigvals(a00, a01, a02, a11, a12, a22):
-    """Eigenvalues (ascending) of a symmetric 3x3 matrix, closed form."""
+def _centre_spread(a00, a01, a02, a11, a12, a22):
+    """sym3_eigvals' mean eigenvalue q and spread p (the eigenvalues are
+    q + 2p cos(.)); p = -1 for a diagonal matrix."""
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     q = (a00 + a11 + a22) / 3.0
     if p1 <= 1e-300:
-        return _ascending(a00, a11, a22)
+        return q, -1.0
     p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
-    p = np.sqrt(p2 / 6.0)
+    return q, np.sqrt(p2 / 6.0)
+
+
+@helper
+def sym3_eigvals(a00, a01, a02, a11, a12, a22):
+    """Eigenvalues (ascending) of a symmetric 3x3 matrix, closed form."""
+    q, p = _centre_spread(a00, a01, a02, a11, a12, a22)
+    if p < 0.0:
+        return _ascending(a00, a11, a22)
     b00 = (a00 - q) / p
     b11 = (a11 - q) / p
     b22 = (a22 - q) / p
@@ -450,7 +459,8 @@ def sym3_eigvals(a00, a01, a02, a11, a12, a22):
 
 
 @helper
-def _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy):
+def _star_moments(z, ncols, TI, VI, tris, nt, sx, sy):
+    """R(v)'s entries (00, 01, 02, 11, 12, 22) over the star's nt triangles."""
     r00 = r01 = r02 = r11 = r12 = r22 = 0.0
     for q in range(nt):
         nx, ny, nz = _normal(z, ncols, TI, VI, tris[q], sx, sy)
@@ -460,8 +470,29 @@ def _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy):
         r11 += ny * ny
         r12 += ny * nz
         r22 += nz * nz
-    e0, e1, e2 = sym3_eigvals(r00 / nt, r01 / nt, r02 / nt, r11 / nt, r12 / nt, r22 / nt)
+    return r00 / nt, r01 / nt, r02 / nt, r11 / nt, r12 / nt, r22 / nt
+
+
+@helper
+def _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy):
+    a00, a01, a02, a11, a12, a22 = _star_moments(z, ncols, TI, VI, tris, nt, sx, sy)
+    e0, e1, e2 = sym3_eigvals(a00, a01, a02, a11, a12, a22)
     return e0, e1
+
+
+@helper
+def _flat_star(z, ncols, TI, VI, tris, nt, sx, sy, delta_lambda):
+    """Both smaller eigenvalues of R(v) below delta_lambda, as :func:`_star_eigvals`
+    gives them. Most stars are told apart without the eigenvalues: sym3_eigvals'
+    largest is at most q + 2p (to rounding), the other two sum to 3q less it, so
+    with q - p >= delta_lambda (+ a margin far above the rounding of numbers
+    below 1) they cannot both be below delta_lambda."""
+    a00, a01, a02, a11, a12, a22 = _star_moments(z, ncols, TI, VI, tris, nt, sx, sy)
+    q, p = _centre_spread(a00, a01, a02, a11, a12, a22)
+    if p >= 0.0 and q - p >= delta_lambda + 1e-12:
+        return False
+    l0, l1, l2 = sym3_eigvals(a00, a01, a02, a11, a12, a22)
+    return l0 < delta_lambda and l1 < delta_lambda
 
 
 @helper
@@ -487,26 +518,35 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
     tris = scratch[1]
     removed = 0
     nv = cnt[NV]
+    new = np.zeros(nv, np.uint8)
+    _touched(TI, cnt[NT], since, new)
     for v in range(nv):
-        if VI[v, VHE] < 0 or fixed[v]:
+        if not new[v] or VI[v, VHE] < 0 or fixed[v]:
             continue
         k, closed = star(TI, VI, v, ring, tris)
         if k < 3:
             continue
         nt = k if closed else k - 1
-        new = False
-        for q in range(nt):
-            if TI[tris[q], TSTAMP] >= since:
-                new = True
-                break
-        if not new:
+        if not _flat_star(z, ncols, TI, VI, tris, nt, sx, sy, delta_lambda):
             continue
-        l0, l1 = _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy)
-        if l0 < delta_lambda and l1 < delta_lambda:
-            if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
-                             DELAUNAY, sx, sy, hbound, scratch, cache, k, closed):
-                removed += 1
+        if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
+                         DELAUNAY, sx, sy, hbound, scratch, cache, k, closed):
+            removed += 1
+            for q in range(k):  # the hole's new triangles
+                new[ring[q]] = 1
     return removed
+
+
+@helper
+def _touched(TI, nt, since, new):
+    """new[v] = 1 where a live triangle made at epoch ``since`` or later has v: one
+    pass over the triangles instead of a walk round every vertex's star (a star
+    walk finds all of a vertex's triangles, or gives k < 3)."""
+    for t in range(nt):
+        if TI[t, TA] >= 0 and TI[t, TSTAMP] >= since:
+            new[TI[t, TA]] = 1
+            new[TI[t, TB]] = 1
+            new[TI[t, TC]] = 1
 
 
 def remove_flat_vertices(hm, delta_lambda: float, bound: float = -1.0) -> int:

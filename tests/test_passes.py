@@ -238,6 +238,28 @@ def test_sym3_eigvals_match_numpy():
         assert np.allclose(ev, np.linalg.eigvalsh(m), atol=1e-9)
 
 
+def test_centre_and_spread_rule_out_only_curved_stars():
+    # the removal pass's shortcut: q - p >= delta_lambda (+ 1e-12) means the two
+    # smaller eigenvalues sym3_eigvals gives are not both below delta_lambda, even
+    # with delta_lambda just under q - p; stars of unit normals, flat to curved
+    rng = np.random.default_rng(1)
+    for i in range(3000):
+        k = int(rng.integers(3, 12))
+        n = rng.normal(size=(k, 3)) * (10.0 ** rng.uniform(-5, 0), 10.0 ** rng.uniform(-5, 0), 1)
+        if i % 3 == 0:
+            n[:, 1] = 0.0  # a ridge: one small eigenvalue exactly 0
+        n /= np.linalg.norm(n, axis=1)[:, None]
+        m = n.T @ n / k
+        a = (m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2])
+        q, p = removal._centre_spread(*a)
+        if p < 0.0:
+            continue
+        l0, l1, _ = removal.sym3_eigvals(*a)
+        for dl in (q - p - 1e-12, np.nextafter(q - p - 1e-12, -1.0), 0.5 * (q - p)):
+            if q - p >= dl + 1e-12:
+                assert not (l0 < dl and l1 < dl)
+
+
 def test_normal_eigenvalues_flat_and_ridge():
     ring = np.empty(halfedge.MAXPOLY, np.int64)
     tris = np.empty(halfedge.MAXPOLY, np.int64)
