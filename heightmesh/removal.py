@@ -459,11 +459,19 @@ def sym3_eigvals(a00, a01, a02, a11, a12, a22):
 
 
 @helper
-def _star_moments(z, ncols, TI, VI, tris, nt, sx, sy):
-    """R(v)'s entries (00, 01, 02, 11, 12, 22) over the star's nt triangles."""
+def _star_moments(z, ncols, TI, VI, tris, nt, sx, sy, nrm, known):
+    """R(v)'s entries (00, 01, 02, 11, 12, 22) over the star's nt triangles. Each
+    triangle's normal is computed once, into ``nrm`` (``known`` says which are
+    there): a triangle is in the stars of its three vertices."""
     r00 = r01 = r02 = r11 = r12 = r22 = 0.0
     for q in range(nt):
-        nx, ny, nz = _normal(z, ncols, TI, VI, tris[q], sx, sy)
+        t = tris[q]
+        if not known[t]:
+            nrm[t, 0], nrm[t, 1], nrm[t, 2] = _normal(z, ncols, TI, VI, t, sx, sy)
+            known[t] = 1
+        nx = nrm[t, 0]
+        ny = nrm[t, 1]
+        nz = nrm[t, 2]
         r00 += nx * nx
         r01 += nx * ny
         r02 += nx * nz
@@ -474,20 +482,14 @@ def _star_moments(z, ncols, TI, VI, tris, nt, sx, sy):
 
 
 @helper
-def _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy):
-    a00, a01, a02, a11, a12, a22 = _star_moments(z, ncols, TI, VI, tris, nt, sx, sy)
-    e0, e1, e2 = sym3_eigvals(a00, a01, a02, a11, a12, a22)
-    return e0, e1
-
-
-@helper
-def _flat_star(z, ncols, TI, VI, tris, nt, sx, sy, delta_lambda):
-    """Both smaller eigenvalues of R(v) below delta_lambda, as :func:`_star_eigvals`
+def _flat_star(z, ncols, TI, VI, tris, nt, sx, sy, nrm, known, delta_lambda):
+    """Both smaller eigenvalues of R(v) below delta_lambda, as :func:`normal_eigvals`
     gives them. Most stars are told apart without the eigenvalues: sym3_eigvals'
     largest is at most q + 2p (to rounding), the other two sum to 3q less it, so
     with q - p >= delta_lambda (+ a margin far above the rounding of numbers
     below 1) they cannot both be below delta_lambda."""
-    a00, a01, a02, a11, a12, a22 = _star_moments(z, ncols, TI, VI, tris, nt, sx, sy)
+    a00, a01, a02, a11, a12, a22 = _star_moments(z, ncols, TI, VI, tris, nt, sx, sy, nrm,
+                                                 known)
     q, p = _centre_spread(a00, a01, a02, a11, a12, a22)
     if p >= 0.0 and q - p >= delta_lambda + 1e-12:
         return False
@@ -495,13 +497,17 @@ def _flat_star(z, ncols, TI, VI, tris, nt, sx, sy, delta_lambda):
     return l0 < delta_lambda and l1 < delta_lambda
 
 
-@helper
+@njit
 def normal_eigvals(z, ncols, TI, VI, v, sx, sy, ring, tris):
     """The two smaller eigenvalues of R(v) = (1/k) sum n n^T over v's triangles."""
     k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
         return INF, INF
-    return _star_eigvals(z, ncols, TI, VI, tris, k if closed else k - 1, sx, sy)
+    nrm = np.empty((TI.shape[0], 3))
+    known = np.zeros(TI.shape[0], np.uint8)
+    a = _star_moments(z, ncols, TI, VI, tris, k if closed else k - 1, sx, sy, nrm, known)
+    e0, e1, e2 = sym3_eigvals(a[0], a[1], a[2], a[3], a[4], a[5])
+    return e0, e1
 
 
 @kernel
@@ -520,6 +526,8 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
     nv = cnt[NV]
     new = np.zeros(nv, np.uint8)
     _touched(TI, cnt[NT], since, new)
+    nrm = np.empty((TI.shape[0], 3))  # the triangles' normals, once known
+    known = np.zeros(TI.shape[0], np.uint8)
     for v in range(nv):
         if not new[v] or VI[v, VHE] < 0 or fixed[v]:
             continue
@@ -527,8 +535,10 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
         if k < 3:
             continue
         nt = k if closed else k - 1
-        if not _flat_star(z, ncols, TI, VI, tris, nt, sx, sy, delta_lambda):
+        if not _flat_star(z, ncols, TI, VI, tris, nt, sx, sy, nrm, known, delta_lambda):
             continue
+        for q in range(nt):  # a removal makes its triangles in these slots
+            known[tris[q]] = 0
         if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
                          DELAUNAY, sx, sy, hbound, scratch, cache, k, closed):
             removed += 1
