@@ -18,8 +18,7 @@ from .halfedge import (
     prv, removable_star, star, twin,
 )
 from .removal import (
-    MIN_ERROR, REGULAR, new_cache, new_scratch, remove_vertex, ring_geometry, ring_sides,
-    triangulate_hole,
+    MIN_ERROR, REGULAR, new_scratch, remove_vertex, ring_geometry, ring_sides, triangulate_hole,
 )
 from .swap import lower_error_swaps, swap
 
@@ -116,9 +115,11 @@ def _probe_error(z, zs, ncols, TI, VI, v, ring, tris, limit):
 
 
 @helper
-def _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, limit, hbound, cache):
-    """The smallest maximum error v's hole can be filled with (inf if above ``limit``)."""
-    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side = scratch
+def _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, limit, hbound):
+    """The smallest maximum error v's hole can be filled with (inf if above ``limit``);
+    when it is filled, its scans are left in the scratch's known record."""
+    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side, known = (
+        scratch)
     k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
         return INF
@@ -142,8 +143,9 @@ def _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, limit, hbound, cache)
         ring_sides(pts, k, pr, pc, side)
         if not _probe_passes(zr, side, k, zv, limit + delta):
             return INF
+    known[5][0] = 0
     return triangulate_hole(z, zs, ncols, delta, VI, ring, k, MIN_ERROR, 1.0, 1.0, cost, choice,
-                            terr_t, worst_t, limit, hbound, cache, pr, pc, zv, pts, zr, side,
+                            terr_t, worst_t, limit, hbound, known, pr, pc, zv, pts, zr, side,
                             True)
 
 
@@ -175,10 +177,66 @@ def _local(TI, VI, v, ring, tris, k, closed, box):
     return True
 
 
+MEMO_N = 12  # low bits of a memo: how many scans it holds (< MAXSCANS < 2^12)
+
+
+@njit
+def _memo_pool(off, ncands):
+    """The memos of one :func:`_greedy` call: ``off`` (by vertex: where its scans lie
+    in the ring buffer and how many, -1 for none) and a buffer of about 32 scans
+    per candidate (a power of two, at most 2^18)."""
+    cap = 4096
+    while cap < 32 * ncands and cap < (1 << 18):
+        cap *= 2
+    return (off, np.empty(cap, np.int32), np.empty(cap, np.float64), np.empty(cap, np.int64),
+            np.zeros(1, np.int64))
+
+
+@helper
+def _remember(memos, v, known):
+    """Keep the scans of v's costing (the scratch's known record) for its removal:
+    in a ring buffer, so the oldest go first (their vertex is then scanned again)."""
+    off, px, perr, pw, head = memos
+    rx, rerr, rw, rn = known[2], known[3], known[4], known[5]
+    n = rn[0]
+    mask = px.shape[0] - 1
+    h = head[0]
+    for q in range(n):
+        s = (h + q) & mask
+        px[s] = rx[q]
+        perr[s] = rerr[q]
+        pw[s] = rw[q]
+    off[v] = (h << MEMO_N) | n
+    head[0] = h + n
+
+
+@helper
+def _recall(memos, v, known, load):
+    """Put the scans kept for v in the known table (``load``), or take them out of
+    it again; nothing when they were not kept or were overwritten since."""
+    off, px, perr, pw, head = memos
+    kerr, kw = known[0], known[1]
+    m = off[v]
+    if m < 0:
+        return
+    h = m >> MEMO_N
+    n = m & ((1 << MEMO_N) - 1)
+    mask = px.shape[0] - 1
+    if h + px.shape[0] < head[0]:
+        return
+    for q in range(n):
+        s = (h + q) & mask
+        if load:
+            kerr[px[s]] = perr[s]
+            kw[px[s]] = pw[s]
+        else:
+            kerr[px[s]] = -1.0
+
+
 @helper
 def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy, max_live,
             hole_mode, hbound, cands, hkey, htie, pos, heap, hc, dirty, status, box, scratch,
-            cache, quick):
+            memos, quick):
     """Greedy bound-keeping vertex removal over the candidates ``cands``: the
     vertex whose hole can be filled with the smallest maximum error goes first;
     its neighbours are costed again when their turn comes. With a ``box``
@@ -186,10 +244,15 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
     whose removal would reach outside it is left for later (status DEFERRED).
     ``max_live`` > 0 stops once at most that many triangles are left. ``quick``
     orders the candidates by a lower bound of their cost instead (no hole is
-    filled to cost it), tries each once and costs no neighbour again."""
+    filled to cost it), tries each once and costs no neighbour again. A queued
+    vertex's costing scans are kept (``memos``): a vertex popped with the star it
+    was costed with is filled REGULAR from them, scanning only what they lack."""
     ring = scratch[0]
     tris = scratch[1]
     nbr = scratch[8][3]
+    known = scratch[13]
+    off = memos[0]
+    keep = hole_mode == REGULAR and not quick
     boxed = box[0] < box[1]  # (a shifted tile grid has boxes from negative rows)
     hc[0] = 0
     for i in range(cands.shape[0]):
@@ -198,9 +261,11 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
             c = _probe_error(z, zs, ncols, TI, VI, v, ring, tris, bound + delta)
             c = min(c, bound)
         else:
-            c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
+            c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound)
         if c <= bound and c < INF:
             _queue(hkey, htie, heap, pos, hc, v, c)
+            if keep:
+                _remember(memos, v, known)
     removed = 0
     while hc[0] > 0:
         if max_live > 0 and cnt[NLIVE] <= max_live:
@@ -209,9 +274,12 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
         if dirty[v]:
             # its star changed since it was costed: cost it again, queue it again
             dirty[v] = 0
-            c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound, cache)
+            off[v] = -1
+            c = _removal_cost(z, zs, ncols, delta, TI, VI, v, scratch, bound, hbound)
             if c <= bound and c < INF:
                 _queue(hkey, htie, heap, pos, hc, v, c)
+                if keep:
+                    _remember(memos, v, known)
             continue
         k, closed = star(TI, VI, v, ring, tris)
         if k < 3:
@@ -221,8 +289,12 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
             continue
         for q in range(k):
             nbr[q] = ring[q]
-        if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, hole_mode,
-                         sx, sy, hbound, scratch, cache, k, closed):
+        _recall(memos, v, known, True)
+        done = remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
+                             hole_mode, sx, sy, hbound, scratch, k, closed)
+        _recall(memos, v, known, False)
+        off[v] = -1
+        if done:
             removed += 1
             status[v] = 0
             if quick:
@@ -235,17 +307,18 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
                     dirty[w] = 1
                 else:
                     # not queued (it was too costly): its new star may allow it
-                    c = _removal_cost(z, zs, ncols, delta, TI, VI, w, scratch, bound, hbound,
-                                      cache)
+                    c = _removal_cost(z, zs, ncols, delta, TI, VI, w, scratch, bound, hbound)
                     if c <= bound and c < INF:
                         _queue(hkey, htie, heap, pos, hc, w, c)
+                        if keep:
+                            _remember(memos, w, known)
     return removed
 
 
 @njit
 def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
           hole_mode, hbound, cands, tstart, vstart, ti, boxes, status, hkey, htie, pos, dirty,
-          heap, gfree, counts, quick):
+          heap, gfree, counts, off, quick):
     """One tile of :func:`_tile_phase`, with its own work arrays and counters."""
     a = tstart[ti]
     b = tstart[ti + 1]
@@ -254,7 +327,7 @@ def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max
     h0 = vstart[ti]
     h1 = vstart[ti + 1]
     scratch = new_scratch()
-    cache = new_cache(0)
+    memos = _memo_pool(off, b - a)
     f0 = 2 * h0 + 2 * MAXPOLY * ti
     lfree = gfree[f0:f0 + 2 * (h1 - h0) + 2 * MAXPOLY]
     lcnt = cnt.copy()  # the tile's own counters (its free list starts empty)
@@ -262,7 +335,7 @@ def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max
     hc = np.zeros(1, np.int64)
     counts[3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed, sx, sy,
                         max_live, hole_mode, hbound, cands[a:b], hkey[h0:h1], htie[h0:h1], pos,
-                        heap[h0:h1], hc, dirty, status, boxes[ti], scratch, cache, quick)
+                        heap[h0:h1], hc, dirty, status, boxes[ti], scratch, memos, quick)
     counts[0] = lcnt[NLIVE] - cnt[NLIVE]
     counts[1] = lcnt[NVLIVE] - cnt[NVLIVE]
     counts[2] = lcnt[NFREE]
@@ -281,6 +354,7 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     nv = cnt[NV]
     pos = np.full(nv, -1, np.int32)
     dirty = np.zeros(nv, np.uint8)
+    off = np.full(nv, -1, np.int64)
     nall = vstart[vstart.shape[0] - 1]
     heap = np.zeros(nall + 1, np.int32)
     hkey = np.zeros(nall + 1)
@@ -293,7 +367,7 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
         # prange loop out of it, which would share them between threads
         _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
               hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, hkey, htie, pos,
-              dirty, heap, gfree, counts[it], quick)
+              dirty, heap, gfree, counts[it], off, quick)
     removed = 0
     for it in range(nt):
         ti = tiles[it]

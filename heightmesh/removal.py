@@ -29,15 +29,33 @@ REGULAR = 2  # largest smallest angle among triangles within the bound (the clea
 @njit
 def new_scratch():
     """Work arrays of one hole filler, for holes of up to MAXPOLY sides:
-    (ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side);
-    pts, zr and side hold the ring's geometry (:func:`ring_geometry`, :func:`ring_sides`)."""
+    (ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side, known);
+    pts, zr and side hold the ring's geometry (:func:`ring_geometry`, :func:`ring_sides`),
+    known the scans a fill may take as done (:func:`new_known`)."""
     return (np.empty(MAXPOLY, np.int64), np.empty(MAXPOLY, np.int64),
             np.empty((MAXPOLY, MAXPOLY), np.float64), np.empty((MAXPOLY, MAXPOLY), np.int64),
             np.empty((MAXPOLY, MAXPOLY), np.float64), np.empty((MAXPOLY, MAXPOLY), np.int64),
             np.empty((MAXPOLY, 3), np.int64), np.empty((MAXPOLY, MAXPOLY), np.int64),
             np.empty((4, MAXPOLY), np.int64), np.empty((2, 2 * MAXPOLY), np.int64),
             np.empty((2, MAXPOLY), np.int64), np.empty(MAXPOLY, np.float64),
-            np.empty((MAXPOLY, MAXPOLY), np.int64))
+            np.empty((MAXPOLY, MAXPOLY), np.int64), new_known())
+
+
+# scans one smallest-error fill can make: one per triangle of ring vertices,
+# C(k, 3) <= C(MAXPOLY - 1, 3)
+MAXSCANS = (MAXPOLY - 1) * (MAXPOLY - 2) * (MAXPOLY - 3) // 6
+
+
+@njit
+def new_known():
+    """What a REGULAR fill may take from the smallest-error fill (the costing) of
+    the same star instead of scanning: (err, worst) by triangle of ring positions
+    (i, l, j), at (i * k + l) * k + j, err -1 where unknown; and the costing's
+    record of its scans (index, err, worst; n[0] of them), those whose result a
+    scan within the limit would return too (see :func:`triangulate_hole`)."""
+    n3 = MAXPOLY * MAXPOLY * MAXPOLY
+    return (np.full(n3, -1.0), np.empty(n3, np.int64), np.empty(MAXSCANS, np.int32),
+            np.empty(MAXSCANS, np.float64), np.empty(MAXSCANS, np.int64), np.zeros(1, np.int64))
 
 
 @helper
@@ -88,16 +106,6 @@ def _tri_ok(pts, ring, k, i, j, l):
     return True
 
 
-@njit
-def new_cache(bits):
-    """A direct-mapped cache of triangle scans within a bound, keyed by the three
-    vertex ids (a triangle's error never changes while its vertices live, and
-    vertex ids are never reused). bits = 0 turns it off."""
-    n = 1 << bits if bits > 0 else 0
-    return (np.full(n, -1, np.int64), np.full(n, -1, np.int64), np.zeros(n, np.float64),
-            np.zeros(n, np.int64))
-
-
 @helper(inline="always")
 def _ascending(x, y, w):
     """Three numbers in ascending order."""
@@ -108,31 +116,6 @@ def _ascending(x, y, w):
         if x > y:
             x, y = y, x
     return x, y, w
-
-
-@helper
-def cached_scan(cache, z, zs, ncols, delta, VI, a, b, c, hbound, limit):
-    """:func:`~heightmesh.geometry.scan` of triangle (a, b, c) stopping at ``limit``,
-    through ``cache`` (every call with one cache must pass the same ``limit``)."""
-    ck, cc, cerr, cw = cache
-    n = ck.shape[0]
-    if n == 0:
-        return scan(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
-                    VI[c, VC], hbound, limit)
-    x, y, w = _ascending(a, b, c)
-    k1 = (np.int64(x) << 32) | np.int64(y)
-    h = (np.uint64(k1) * np.uint64(0x9E3779B97F4A7C15)
-         + np.uint64(w) * np.uint64(0xC2B2AE3D27D4EB4F)) >> np.uint64(40)
-    i = np.int64(h) & (n - 1)
-    if ck[i] == k1 and cc[i] == w:
-        return cerr[i], cw[i]
-    ev, wv = scan(z, zs, ncols, delta, VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
-                  VI[c, VC], hbound, limit)
-    ck[i] = k1
-    cc[i] = w
-    cerr[i] = ev
-    cw[i] = wv
-    return ev, wv
 
 
 @helper
@@ -150,7 +133,7 @@ def probe_at(zr, side, i, l, j, pz):
 
 @helper
 def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choice, terr_t,
-                     worst_t, limit, hbound, cache, pr, pc, pz, pts, zr, side, ready):
+                     worst_t, limit, hbound, known, pr, pc, pz, pts, zr, side, ready):
     """Best triangulation of the polygon ring[0..k-1] (CCW) by dynamic programming.
 
     ``mode`` is MIN_ERROR, DELAUNAY or REGULAR (see the constants). In MIN_ERROR
@@ -161,7 +144,10 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
     first in every candidate triangle: its error there bounds the triangle's
     from below. Returns the optimal max cost (inf if no valid
     triangulation). ``ready``: pts, zr (and side, with a sample) hold the ring's
-    geometry already (:func:`ring_geometry`, :func:`ring_sides`).
+    geometry already (:func:`ring_geometry`, :func:`ring_sides`). ``known``
+    (:func:`new_known`): the triangles in its table count as looked at (what a
+    scan to ``limit`` returns; inf: invalid); a MIN_ERROR fill appends the scans
+    whose result a scan to ``limit`` would return too to its record.
     """
     for i in range(k):
         for j in range(k):
@@ -175,6 +161,8 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
         if probe:
             ring_sides(pts, k, pr, pc, side)
     plimit = limit + delta
+    kerr, kw, rx, rerr, rw, rn = known
+    nrec = rn[0]
     for gap in range(2, k):
         for i in range(0, k - gap):
             j = i + gap
@@ -208,15 +196,19 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                         continue
                     if mode == MIN_ERROR and max(sub, pe - 2.0 * delta) >= best:
                         continue
-                if not _tri_ok(pts, ring, k, i, l, j):
-                    continue
                 ev = 0.0
                 w = -1
-                if mode != DELAUNAY:
-                    if cache[0].shape[0] > 0:
-                        ev, w = cached_scan(cache, z, zs, ncols, delta, VI, ring[i], ring[l],
-                                            ring[j], hbound, limit)
-                    else:
+                x = (i * k + l) * k + j
+                if kerr[x] >= 0.0:
+                    # looked at already: valid and scanned (to the limit), or inf
+                    ev = kerr[x]
+                    w = kw[x]
+                    if ev == INF:
+                        continue
+                else:
+                    if not _tri_ok(pts, ring, k, i, l, j):
+                        continue
+                    if mode != DELAUNAY:
                         # the scan may stop once the triangle is surely out: above the
                         # limit, or (smallest error) above the best fill so far
                         stop = limit
@@ -224,8 +216,15 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                             stop = best
                         ev, w = scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, hbound,
                                            stop)
-                    if ev > limit:
-                        continue
+                        if mode == MIN_ERROR and (ev <= stop or stop >= limit):
+                            # what a scan stopping at the limit returns too: complete
+                            # (it did not stop), or stopped at the limit itself
+                            rx[nrec] = x
+                            rerr[nrec] = ev
+                            rw[nrec] = w
+                            nrec += 1
+                if ev > limit:
+                    continue
                 if mode == MIN_ERROR:
                     tc = ev
                 m = max(sub, tc)
@@ -238,6 +237,8 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
             choice[i, j] = bl
             terr_t[i, j] = be
             worst_t[i, j] = bw
+    if mode == MIN_ERROR:
+        rn[0] = nrec
     return cost[0, k - 1]
 
 
@@ -272,7 +273,7 @@ def _emit(choice, k, out, work):
 
 @helper
 def remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, mode, sx, sy,
-                  hbound, scratch, cache, k, closed):
+                  hbound, scratch, k, closed):
     """Remove v and re-triangulate its hole; returns True when done.
 
     Interior vertices always qualify; a boundary vertex only where the boundary
@@ -281,7 +282,8 @@ def remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, m
     :func:`~heightmesh.halfedge.star` left it in the scratch ring and triangles,
     or k < 0 to walk it here.
     """
-    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side = scratch
+    ring, tris, cost, choice, terr_t, worst_t, out, dmap, work, pairs, pts, zr, side, known = (
+        scratch)
     if k < 0:
         k, closed = star(TI, VI, v, ring, tris)
     if k < 3:
@@ -290,10 +292,11 @@ def remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound, m
     if not removable_star(VI, v, ring, k, closed):
         return False
     limit = bound if (mode != DELAUNAY and bound >= 0.0) else INF
+    known[5][0] = 0
     pr = VI[v, VR]
     pc = VI[v, VC]
     best = triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choice,
-                            terr_t, worst_t, limit, hbound, cache, pr, pc, zs[pr * ncols + pc],
+                            terr_t, worst_t, limit, hbound, known, pr, pc, zs[pr * ncols + pc],
                             pts, zr, side, False)
     if best == INF:
         return False
@@ -482,7 +485,6 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
     its star since the last pass, which did not remove it: it is not looked at.
     """
     scratch = new_scratch()
-    cache = new_cache(0)
     ring = scratch[0]
     tris = scratch[1]
     removed = 0
@@ -504,7 +506,7 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
         l0, l1 = _star_eigvals(z, ncols, TI, VI, tris, nt, sx, sy)
         if l0 < delta_lambda and l1 < delta_lambda:
             if remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, bound,
-                             DELAUNAY, sx, sy, hbound, scratch, cache, k, closed):
+                             DELAUNAY, sx, sy, hbound, scratch, k, closed):
                 removed += 1
     return removed
 
@@ -521,13 +523,12 @@ def remove_flat_vertices(hm, delta_lambda: float, bound: float = -1.0) -> int:
 @kernel
 def _remove_listed(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, ids, sx, sy, hbound):
     scratch = new_scratch()
-    cache = new_cache(0)
     ok = np.zeros(ids.shape[0], np.uint8)
     for i in range(ids.shape[0]):
         v = ids[i]
         if v >= 0 and VI[v, VHE] >= 0:
             ok[i] = remove_vertex(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, v, -1.0,
-                                  DELAUNAY, sx, sy, hbound, scratch, cache, -1, False)
+                                  DELAUNAY, sx, sy, hbound, scratch, -1, False)
     return ok
 
 
