@@ -13,7 +13,7 @@ from numba import njit
 
 from .jit import helper, kernel
 
-from .geometry import incircle, max_cos, orient, scan, scan_until
+from .geometry import exact_error_at, incircle, max_cos, orient, scan, scan_until
 from .halfedge import (
     MAXPOLY, NV, NVLIVE, TSTAMP, TWORST, VC, VHE, VR, convex, find_halfedge, flip, kill_tri,
     link, make_tri, quad, removable_star, set_error, star, twin,
@@ -41,6 +41,7 @@ def new_scratch():
             np.empty((MAXPOLY, MAXPOLY), np.int64), new_known())
 
 
+NHINT = 4  # samples that put a triangle out, tried first in the fill's later triangles
 # scans one smallest-error fill can make: one per triangle of ring vertices,
 # C(k, 3) <= C(MAXPOLY - 1, 3)
 MAXSCANS = (MAXPOLY - 1) * (MAXPOLY - 2) * (MAXPOLY - 3) // 6
@@ -52,10 +53,12 @@ def new_known():
     the same star instead of scanning: (err, worst) by triangle of ring positions
     (i, l, j), at (i * k + l) * k + j, err -1 where unknown; and the costing's
     record of its scans (index, err, worst; n[0] of them), those whose result a
-    scan within the limit would return too (see :func:`triangulate_hole`)."""
+    scan within the limit would return too (see :func:`triangulate_hole`); and
+    the fill's hints (flat index, row, column of up to NHINT samples)."""
     n3 = MAXPOLY * MAXPOLY * MAXPOLY
     return (np.full(n3, -1.0), np.empty(n3, np.int64), np.empty(MAXSCANS, np.int32),
-            np.empty(MAXSCANS, np.float64), np.empty(MAXSCANS, np.int64), np.zeros(1, np.int64))
+            np.empty(MAXSCANS, np.float64), np.empty(MAXSCANS, np.int64), np.zeros(1, np.int64),
+            np.empty((3, NHINT), np.int64))
 
 
 @helper
@@ -161,8 +164,10 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
         if probe:
             ring_sides(pts, k, pr, pc, side)
     plimit = limit + delta
-    kerr, kw, rx, rerr, rw, rn = known
+    kerr, kw, rx, rerr, rw, rn, hints = known
     nrec = rn[0]
+    nhint = 0
+    hnext = 0
     for gap in range(2, k):
         for i in range(0, k - gap):
             j = i + gap
@@ -214,8 +219,32 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                         stop = limit
                         if mode == MIN_ERROR and best < stop:
                             stop = best
-                        ev, w = scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc, hbound,
-                                           stop)
+                        # or not start: a sample that put an earlier triangle out may
+                        # lie in this one too. The evaluator's error there, delta above
+                        # stop, puts the scan's above stop too, and any error above
+                        # stop leaves the fill as it is
+                        ev = -1.0
+                        for q in range(nhint):
+                            hr = hints[1, q]
+                            hcol = hints[2, q]
+                            if (orient(ra, ca, rb, cb, hr, hcol) >= 0
+                                    and orient(rb, cb, rc, cc, hr, hcol) >= 0
+                                    and orient(rc, cc, ra, ca, hr, hcol) >= 0):
+                                e = exact_error_at(z, zs, ncols, ra, ca, rb, cb, rc, cc, hr,
+                                                   hcol)
+                                if e > stop + delta:
+                                    ev = e
+                                    w = hints[0, q]
+                                    break
+                        if ev < 0.0:
+                            ev, w = scan_until(z, zs, ncols, delta, ra, ca, rb, cb, rc, cc,
+                                               hbound, stop)
+                            if ev > stop and w >= 0:
+                                hints[0, hnext] = w
+                                hints[1, hnext] = w // ncols
+                                hints[2, hnext] = w - (w // ncols) * ncols
+                                hnext = (hnext + 1) % NHINT
+                                nhint = min(nhint + 1, NHINT)
                         if mode == MIN_ERROR and (ev <= stop or stop >= limit):
                             # what a scan stopping at the limit returns too: complete
                             # (it did not stop), or stopped at the limit itself
