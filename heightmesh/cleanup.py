@@ -177,7 +177,7 @@ def _local(TI, VI, v, ring, tris, k, closed, box):
     return True
 
 
-MEMO_N = 12  # low bits of a memo: how many scans it holds (< MAXSCANS < 2^12)
+MEMO_N = 12  # low bits of a memo: how many scans it holds (at most MAXSCANS < 2^12)
 
 
 @njit
