@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba import njit, prange
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 from .jit import helper, kernel
 
 from .geometry import orient
@@ -268,16 +271,36 @@ def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max
     counts[2] = lcnt[NFREE]
 
 
+@intrinsic
+def _take(typingctx, counter):
+    """counter[0] before adding 1 to it, atomically: each value goes to one thread."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+    sig = types.int64(counter)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        i64 = ir.IntType(64)
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [ir.Constant(i64, 0)],
+                                       wraparound=False)
+        return builder.atomic_rmw("add", ptr, ir.Constant(i64, 1), "monotonic")
+
+    return sig, codegen
+
+
 @kernel(parallel=True)
 def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-                max_live, hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, quick):
+                max_live, hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, quick,
+                nth):
     """:func:`_greedy` in each tile of ``tiles`` (their vertices never meet, so the
     order they run in cannot change the result); a removal reaching out of its
     tile is deferred. The candidates of tile i are cands[tstart[i]:tstart[i+1]];
     vstart[i+1] - vstart[i] vertices live in it (what its queue and its freed
     slots are sized by). Triangle slots are recycled within a tile; the freed
     ones and the counters are merged in tile order afterwards. ``max_live`` (one
-    tile only: --max-triangles) stops once at most that many triangles are left."""
+    tile only: --max-triangles) stops once at most that many triangles are left.
+    ``nth`` threads run the tiles, each taking the next one left in ``tiles``."""
     nv = cnt[NV]
     pos = np.full(nv, -1, np.int32)
     dirty = np.zeros(nv, np.uint8)
@@ -288,12 +311,18 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     nt = tiles.shape[0]
     counts = np.zeros((nt, 4), np.int64)
     gfree = np.empty(2 * nall + 2 * MAXPOLY * (vstart.shape[0] + 1), np.int32)
-    for it in prange(nt):
-        # the body is a function: numba hoists array allocations written in a
-        # prange loop out of it, which would share them between threads
-        _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
-              hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, hkey, htie, pos,
-              dirty, heap, gfree, counts[it], quick)
+    # each thread takes the next tile not yet taken until none is left (numba's
+    # workqueue would give each a fixed share of the loop, and tile times vary)
+    taken = np.zeros(1, np.int64)
+    for _ in prange(min(nth, nt)):
+        it = _take(taken)
+        while it < nt:
+            # the body is a function: numba hoists array allocations written in a
+            # prange loop out of it, which would share them between threads
+            _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
+                  hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, hkey, htie,
+                  pos, dirty, heap, gfree, counts[it], quick)
+            it = _take(taken)
     removed = 0
     for it in range(nt):
         ti = tiles[it]
@@ -325,7 +354,7 @@ def _phase(hm, bound, cands, tstart, vstart, tiles, boxes, status, max_live=0,
            hole_mode=REGULAR, quick=False) -> int:
     return int(_tile_phase(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live),
                            int(hole_mode), hm.bound, cands, tstart, vstart, tiles, boxes, status,
-                           bool(quick)))
+                           bool(quick), max(1, numba.get_num_threads())))
 
 
 def _everywhere(hm, bound, cands, max_live=0, hole_mode=REGULAR, quick=False) -> int:
@@ -366,14 +395,12 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
         boxes = np.stack([ti * TILE - shift, (ti + 1) * TILE - shift,
                           tj * TILE - shift, (tj + 1) * TILE - shift], axis=1).astype(np.int64)
         work = np.diff(tstart)
-        nth = max(1, numba.get_num_threads())
         # all tiles at once: a removal reads and writes only triangles whose three
         # vertices lie in its tile (see _local), so no tile sees another's work
         tiles = np.flatnonzero(work > 0)
-        # each thread runs a contiguous share of the loop: deal the tiles out by
-        # size so the shares match (only the timing depends on this)
-        tiles = tiles[np.argsort(-work[tiles], kind="stable")]
-        tiles = np.concatenate([tiles[i::nth] for i in range(nth)]).astype(np.int64)
+        # the threads take the tiles in this order: the largest first, so that
+        # the last ones taken are short (only the timing depends on this)
+        tiles = tiles[np.argsort(-work[tiles], kind="stable")].astype(np.int64)
         removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
                           hole_mode=hole_mode, quick=quick)
         cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
