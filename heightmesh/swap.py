@@ -171,6 +171,8 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
                 cos1 = cos2 = 0.0
                 r_th = 0.0
                 if kind == LOWER:
+                    if not eb > 0.0:  # no error to lower
+                        continue
                     limit = eb * (1.0 - 1e-12)
                     hi = limit + 2.0 * delta
                     if _probe_pair(z, zs, ncols, TI, terr, t, u, ra, ca, rb, cb, rc,
@@ -190,6 +192,9 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
                     cos2 = max_cos(rd, cd, rb, cb, rc, cc, sx, sy)
                     th_a = np.arccos(max(cos1, cos2))  # the smaller of the two angles
                     r_th = RATIO_CAP if th_b <= 0.0 else min(th_a / th_b, RATIO_CAP)
+                    # with no error before, R_eps is 0 or 1: xi's test with R_eps = 1
+                    if eb == 0.0 and not alpha * r_th + (1.0 - alpha) > 1.0 + XI_EPS:
+                        continue
                     # the largest error after the swap that can still give xi > 1:
                     # scans stop as soon as they pass it
                     need = 1.0 + XI_EPS - alpha * r_th
