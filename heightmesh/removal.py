@@ -557,7 +557,7 @@ def _removal_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, delta_lambd
     nv = cnt[NV]
     new = np.zeros(nv, np.uint8)
     _touched(TI, cnt[NT], since, new)
-    nrm = np.empty((TI.shape[0], 3))  # the triangles' normals, once has_nrm
+    nrm = np.empty((TI.shape[0], 3))  # the triangles' normals, once known
     has_nrm = np.zeros(TI.shape[0], np.uint8)
     for v in range(nv):
         if not new[v] or VI[v, VHE] < 0 or fixed[v]:
