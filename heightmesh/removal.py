@@ -148,8 +148,8 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
     from below. Returns the optimal max cost (inf if no valid
     triangulation). ``ready``: pts, zr (and side, with a sample) hold the ring's
     geometry already (:func:`ring_geometry`, :func:`ring_sides`). ``known``
-    (:func:`new_known`): the triangles in its table count as looked at (what a
-    scan to ``limit`` returns; inf: invalid); a MIN_ERROR fill appends the scans
+    (:func:`new_known`): the triangles in its table count as valid and scanned (what
+    a scan to ``limit`` returns); a MIN_ERROR fill appends the scans
     whose result a scan to ``limit`` would return too to its record.
     """
     for i in range(k):
@@ -205,11 +205,9 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                 w = -1
                 x = (i * k + l) * k + j
                 if kerr[x] >= 0.0:
-                    # looked at already: valid and scanned (to the limit), or inf
+                    # looked at already: valid, and scanned as a scan to the limit would
                     ev = kerr[x]
                     w = kw[x]
-                    if ev == INF:
-                        continue
                 else:
                     if not _tri_ok(pts, ring, k, i, l, j):
                         continue
@@ -242,7 +240,7 @@ def triangulate_hole(z, zs, ncols, delta, VI, ring, k, mode, sx, sy, cost, choic
                             if ev > stop and w >= 0:
                                 hints[0, hnext] = w
                                 hints[1, hnext] = w // ncols
-                                hints[2, hnext] = w - (w // ncols) * ncols
+                                hints[2, hnext] = w - hints[1, hnext] * ncols
                                 hnext = (hnext + 1) % NHINT
                                 nhint = min(nhint + 1, NHINT)
                         if mode == MIN_ERROR and (ev <= stop or stop >= limit):
