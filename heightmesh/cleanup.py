@@ -441,10 +441,12 @@ def _everywhere(hm, bound, cands, max_live=0, hole_mode=REGULAR, quick=False) ->
 
 
 def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int = REGULAR,
-             tiled: bool = False, quick: bool = False) -> int:
-    """Bound-keeping vertex removal over the vertices touched since epoch ``since``:
-    in tiles (in parallel; see :func:`_tile_phase`), or over the whole mesh at once."""
-    cands = _touched(hm, int(since))
+             tiled: bool = False, quick: bool = False, only=None) -> int:
+    """Bound-keeping vertex removal over the vertices touched since epoch ``since``
+    (and marked in ``only``, by vertex, when given): in tiles (in parallel; see
+    :func:`_tile_phase`), or over the whole mesh at once."""
+    touched = _touched(hm, int(since))
+    cands = touched if only is None else touched[only[touched] != 0]
     if not tiled or max_live:
         return _everywhere(hm, bound, cands, max_live, hole_mode, quick)
     nv = int(hm.cnt[NV])
@@ -477,7 +479,10 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
         tiles = tiles[np.argsort(-work[tiles], kind="stable")].astype(np.int64)
         removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
                           hole_mode=hole_mode, quick=quick)
-        cands = cands[(status[cands] == DEFERRED) & (hm.VI[cands, VHE] >= 0)]
+        # the deferred go on to the shifted tiles: those of the touched vertices
+        # (one that ``only`` left out can become removable when a neighbour goes)
+        pool = touched if shift == 0 else cands
+        cands = pool[(status[pool] == DEFERRED) & (hm.VI[pool, VHE] >= 0)]
         status[:] = 0
         if not len(cands):
             break
@@ -500,19 +505,31 @@ def clean_up(hm, bound: float, alpha: float, rounds: int = 2, effort: int = 2) -
     if effort == 1:
         decimate(hm, bound, 0, tiled=TILED)
         return
+    # After a removal pass no vertex can go (each was costed on its last star).
+    # A flip then takes a vertex out of the rings of its old diagonal's ends and
+    # adds one to the rings of its new one's (``gained``): only those can become
+    # removable, so the next pass looks at them alone. Why the others cannot: if
+    # a flip takes b out of a's ring (a-b flipped to c-d), every fill of a's new
+    # hole with the flip's triangle (d, b, c) is a fill of its old one; that
+    # triangle is within the bound, so a fill of the new hole within the bound
+    # would have been one of the old (docs/method.md, "Clean-up").
+    nv = int(hm.cnt[NV])
     since = 0
+    only = None
     for first in [True] + [False] * rounds:
         changed = hm.new_epoch()  # what this decimation makes
-        decimate(hm, bound, since, tiled=TILED)
+        decimate(hm, bound, since, tiled=TILED, only=only)
         since = hm.new_epoch()  # what the flips make is looked at next
+        only = np.zeros(nv, np.uint8)
         # flips only where the last pass changed the mesh (elsewhere they
         # were tried already, or this is the first pass: try everywhere)
-        if lower_error_swaps(hm, 2, 0 if first else changed) == 0:
+        if lower_error_swaps(hm, 2, 0 if first else changed, only) == 0:
             break
-    decimate(hm, bound, since, tiled=TILED)
+    decimate(hm, bound, since, tiled=TILED, only=only)
     since = hm.new_epoch()
-    swap(hm, alpha, bound=float(bound), rounds=1, everywhere=True)
-    decimate(hm, bound, since, tiled=TILED)
+    only = np.zeros(nv, np.uint8)
+    swap(hm, alpha, bound=float(bound), rounds=1, everywhere=True, gained=only)
+    decimate(hm, bound, since, tiled=TILED, only=only)
 
 
 def reduce_to(hm, max_triangles: int) -> int:

@@ -113,7 +113,7 @@ XI, LOWER = 0, 1  # what a swap pass swaps by
 
 @kernel
 def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy, bound, rounds,
-               since, hbound, kind):
+               since, hbound, kind, gained):
     """Swap every interior edge whose test passes; returns the number of swaps.
 
     XI: xi = alpha R_theta + (1 - alpha) R_eps > 1, R_theta = min angle after /
@@ -128,7 +128,8 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
     does; for the same reason a later round looks only at quads with a
     triangle made since the previous round looked at them. Edges are visited
     in triangle order, each from its lower half-edge, a flip ending the visit
-    of its triangle.
+    of its triangle. ``gained`` (by vertex; empty for none) gets a 1 at both ends
+    of every new diagonal: the vertices whose ring a flip added a vertex to.
     """
     nt = cnt[NT]  # a flip takes the two slots the free list just got back: nt stays
     # the step (round * (nt + 1) + triangle swept) at which this pass made each
@@ -233,6 +234,9 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
                     if not alpha * r_th + (1.0 - alpha) * r_eps > 1.0 + XI_EPS:
                         continue
                 t1, t2 = _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2)
+                if gained.shape[0] > 0:
+                    gained[c] = 1
+                    gained[d] = 1
                 if kind == XI:
                     # min_angle's values; th_a is already that of the larger cosine
                     ang[t1] = th_a if cos1 >= cos2 else np.arccos(cos1)
@@ -249,17 +253,22 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
     return total
 
 
-def swap(hm, alpha: float, bound: float = -1.0, rounds: int = 3, everywhere=False) -> int:
-    """Swap by ξ where the mesh changed since the last swap (or everywhere)."""
+NONE_GAINED = np.zeros(0, np.uint8)
+
+
+def swap(hm, alpha: float, bound: float = -1.0, rounds: int = 3, everywhere=False,
+         gained=NONE_GAINED) -> int:
+    """Swap by ξ where the mesh changed since the last swap (or everywhere); see
+    :func:`_swap_pass` for ``gained``."""
     since = 0 if everywhere else hm.swap_epoch
     hm.new_epoch()
     n = int(_swap_pass(*hm.mesh_args(), float(alpha), hm.sx, hm.sy, float(bound), int(rounds),
-                       since, hm.bound, XI))
+                       since, hm.bound, XI, gained))
     hm.swap_epoch = int(hm.cnt[EPOCH])
     return n
 
 
-def lower_error_swaps(hm, rounds: int, since: int) -> int:
+def lower_error_swaps(hm, rounds: int, since: int, gained=NONE_GAINED) -> int:
     """Swaps that strictly lower a pair's error, where the mesh changed since ``since``."""
     return int(_swap_pass(*hm.mesh_args(), 0.0, hm.sx, hm.sy, -1.0, int(rounds), int(since),
-                          hm.bound, LOWER))
+                          hm.bound, LOWER, gained))

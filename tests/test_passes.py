@@ -1,16 +1,19 @@
 """The half-edge mesh and each pass on it (split, swap, removal, completion, clean-up)."""
 
+import copy
+
 import numpy as np
 import pytest
+from numba import njit
 from hypothesis import given, settings, strategies as st, HealthCheck
 
-from heightmesh import geometry, halfedge, removal, split
+from heightmesh import cleanup, geometry, halfedge, removal, split
 from heightmesh.cleanup import clean_up
 from heightmesh.completion import complete
 from heightmesh.halfedge import HalfEdgeMesh
 from heightmesh.removal import remove_flat_vertices
 from heightmesh.split import split_round
-from heightmesh.swap import swap
+from heightmesh.swap import lower_error_swaps, swap
 from heightmesh.heightfield import HeightField
 from heightmesh.gridmesh import GridMesh
 from helpers import assert_mesh_ok, full_grid_mesh
@@ -81,6 +84,57 @@ def test_decimation_keeps_bound_and_domain():
     gm = ref.export()
     assert ref.triangles < before  # it takes out what the bound does not need
     assert_mesh_ok(gm, field, max_error=1.0)
+
+
+@njit
+def _removal_costs(z, zs, ncols, delta, TI, VI, vs, bound, hbound):
+    scratch = removal.new_scratch()
+    out = np.empty(vs.shape[0])
+    for i in range(vs.shape[0]):
+        out[i] = cleanup._removal_cost(z, zs, ncols, delta, TI, VI, vs[i], scratch, bound, hbound)
+    return out
+
+
+def _live_free(ref):
+    nv = int(ref.cnt[halfedge.NV])
+    return np.flatnonzero((ref.VI[:nv, halfedge.VHE] >= 0) & (ref.fixed[:nv] == 0))
+
+
+@pytest.mark.parametrize("seed, bound, kind", [(2, 1.0, "lower"), (5, 0.4, "lower"),
+                                                (7, 2.0, "xi"), (11, 0.25, "xi")])
+def test_after_a_swap_pass_only_vertices_that_gained_can_go(seed, bound, kind):
+    # a removal pass leaves no removable vertex; a swap pass can make removable only
+    # the ends of its new diagonals (docs/method.md, "Clean-up"): the others are
+    # not costed, and the pass over the ones that gained makes the same mesh
+    z = np.round(fbm(57, 71, seed=seed), 1)
+    field, ref = refiner_for(z)
+    complete(ref, bound)
+    cleanup.decimate(ref, bound, 0, tiled=True)
+    args = ref.mesh_args()
+    live = _live_free(ref).astype(np.int64)
+    costs = _removal_costs(args[0], args[1], args[2], args[3], args[4], args[6], live, bound,
+                           ref.bound)
+    assert not (costs <= bound).any()
+    since = ref.new_epoch()
+    gained = np.zeros(int(ref.cnt[halfedge.NV]), np.uint8)
+    if kind == "lower":
+        flips = lower_error_swaps(ref, 2, 0, gained)
+    else:
+        flips = swap(ref, 0.7, bound=bound, rounds=1, everywhere=True, gained=gained)
+    assert flips > 0 and gained.sum() > 0
+    touched = cleanup._touched(ref, since)
+    left_out = touched[gained[touched] == 0]
+    assert len(left_out) > 0
+    args = ref.mesh_args()
+    costs = _removal_costs(args[0], args[1], args[2], args[3], args[4], args[6], left_out, bound,
+                           ref.bound)
+    assert not (costs <= bound).any()
+    other = copy.deepcopy(ref)
+    removed = cleanup.decimate(ref, bound, since, tiled=True, only=gained)
+    assert removed == cleanup.decimate(other, bound, since, tiled=True)
+    a, b = ref.export(), other.export()
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert_mesh_ok(a, field, max_error=bound)
 
 
 def test_constant_raster_ends_as_two_triangles():
