@@ -479,10 +479,9 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
         tiles = tiles[np.argsort(-work[tiles], kind="stable")].astype(np.int64)
         removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
                           hole_mode=hole_mode, quick=quick)
-        # the deferred go on to the shifted tiles: those of the touched vertices
-        # (one that ``only`` left out can become removable when a neighbour goes)
-        pool = touched if shift == 0 else cands
-        cands = pool[(status[pool] == DEFERRED) & (hm.VI[pool, VHE] >= 0)]
+        # every deferred vertex goes on to the shifted tiles, also one that was
+        # not a candidate (a neighbour's removal made it removable)
+        cands = np.flatnonzero((status == DEFERRED) & (hm.VI[:nv, VHE] >= 0)).astype(np.int64)
         status[:] = 0
         if not len(cands):
             break

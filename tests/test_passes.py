@@ -1,12 +1,14 @@
 """The half-edge mesh and each pass on it (split, swap, removal, completion, clean-up)."""
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
 from numba import njit
 from hypothesis import given, settings, strategies as st, HealthCheck
 
+import heightmesh
 from heightmesh import cleanup, geometry, halfedge, removal, split
 from heightmesh.cleanup import clean_up
 from heightmesh.completion import complete
@@ -17,6 +19,8 @@ from heightmesh.swap import lower_error_swaps, swap
 from heightmesh.heightfield import HeightField
 from heightmesh.gridmesh import GridMesh
 from helpers import assert_mesh_ok, full_grid_mesh
+
+SAMPLES = Path(__file__).resolve().parents[1] / "data" / "samples"
 
 
 def two_triangles(rows, cols):
@@ -135,6 +139,24 @@ def test_after_a_swap_pass_only_vertices_that_gained_can_go(seed, bound, kind):
     a, b = ref.export(), other.export()
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
     assert_mesh_ok(a, field, max_error=bound)
+
+
+@pytest.mark.parametrize("bound", [1.0, 5.0, 20.0])
+def test_clean_up_leaves_no_vertex_the_bound_does_not_need(bound):
+    # every vertex left is costed on its last star and cannot go within the bound:
+    # also one that a removal next to it made removable while it was not a
+    # candidate and whose removal had to wait for the shifted tiles
+    field = heightmesh.read(str(SAMPLES / "fbm_257.tif"))
+    ref = HalfEdgeMesh(field.z)
+    ref.load(two_triangles(*field.z.shape))
+    complete(ref, bound)
+    clean_up(ref, bound, alpha=0.7)
+    args = ref.mesh_args()
+    live = _live_free(ref).astype(np.int64)
+    costs = _removal_costs(args[0], args[1], args[2], args[3], args[4], args[6], live, bound,
+                           ref.bound)
+    assert not (costs <= bound).any()
+    assert_mesh_ok(ref.export(), field, max_error=bound)
 
 
 def test_constant_raster_ends_as_two_triangles():
