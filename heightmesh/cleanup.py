@@ -17,11 +17,12 @@ from .jit import helper, kernel
 
 from .geometry import orient
 from .halfedge import (
-    MAXPOLY, NFREE, NLIVE, NT, NV, NVLIVE, TA, TSTAMP, VC, VHE, VR, heap_insert, heap_pop, org,
+    MAXPOLY, NFREE, NLIVE, NT, NV, NVLIVE, VC, VHE, VR, heap_insert, heap_pop, org,
     prv, removable_star, star, twin,
 )
 from .removal import (
-    MIN_ERROR, REGULAR, new_scratch, remove_vertex, ring_geometry, ring_sides, triangulate_hole,
+    MIN_ERROR, REGULAR, _touched, new_scratch, remove_vertex, ring_geometry, ring_sides,
+    triangulate_hole,
 )
 from .swap import lower_error_swaps, swap
 
@@ -362,19 +363,120 @@ def _take(typingctx, counter):
     return sig, codegen
 
 
+TILE = 192  # samples a side of the tiles the clean-up runs in (fixed: results do not
+# depend on how many threads run them)
+WHOLE = -1  # a phase's shift for one tile without bounds: the whole mesh at once
+
+
+@njit
+def _candidates(TI, VI, cnt, fixed, since, only):
+    """Live, non-fixed vertices of triangles made at epoch ``since`` or later (and
+    marked in ``only``, unless it is empty), ascending."""
+    nv = cnt[NV]
+    mark = np.zeros(nv, np.uint8)
+    _touched(TI, cnt[NT], since, mark)
+    n = 0
+    for v in range(nv):
+        if mark[v] and VI[v, VHE] >= 0 and not fixed[v] and (only.shape[0] == 0 or only[v]):
+            mark[v] = 1
+            n += 1
+        else:
+            mark[v] = 0
+    out = np.empty(n, np.int64)
+    n = 0
+    for v in range(nv):
+        if mark[v]:
+            out[n] = v
+            n += 1
+    return out
+
+
+@njit
+def _tiling(VI, cnt, cands, shift, nrows, ncols):
+    """The tiles of a phase: the candidates by tile (cs, tile i's at cs[tstart[i]:
+    tstart[i+1]], in their order), vstart (vstart[i+1] - vstart[i] live vertices in
+    tile i: what its queue and its freed slots are sized by), each tile's box
+    (rows box[0]:box[1], cols box[2]:box[3]) and the tiles with candidates, the
+    most first (ties by number; only the timing depends on this order). The
+    grid is shifted up and left by ``shift``; WHOLE: one tile without a box."""
+    nc = cands.shape[0]
+    nv = cnt[NV]
+    if shift < 0:
+        live = 0
+        for v in range(nv):
+            if VI[v, VHE] >= 0:
+                live += 1
+        tstart = np.zeros(2, np.int64)
+        tstart[1] = nc
+        vstart = np.zeros(2, np.int64)
+        vstart[1] = live
+        boxes = np.zeros((1, 4), np.int64)
+        boxes[0, 1] = -1
+        boxes[0, 3] = -1
+        return cands.copy(), tstart, vstart, boxes, np.zeros(1, np.int64)
+    ntr = (nrows + shift) // TILE + 1
+    ntc = (ncols + shift) // TILE + 1
+    ntl = ntr * ntc
+    work = np.zeros(ntl, np.int64)
+    tid = np.empty(nc, np.int64)
+    for i in range(nc):
+        v = cands[i]
+        t = ((VI[v, VR] + shift) // TILE) * ntc + (VI[v, VC] + shift) // TILE
+        tid[i] = t
+        work[t] += 1
+    tstart = np.zeros(ntl + 1, np.int64)
+    for t in range(ntl):
+        tstart[t + 1] = tstart[t] + work[t]
+    fill = tstart[:ntl].copy()
+    cs = np.empty(nc, np.int64)
+    for i in range(nc):  # a counting sort keeps each tile's candidates in order
+        cs[fill[tid[i]]] = cands[i]
+        fill[tid[i]] += 1
+    vcount = np.zeros(ntl, np.int64)
+    for v in range(nv):
+        if VI[v, VHE] >= 0:
+            vcount[((VI[v, VR] + shift) // TILE) * ntc + (VI[v, VC] + shift) // TILE] += 1
+    vstart = np.zeros(ntl + 1, np.int64)
+    for t in range(ntl):
+        vstart[t + 1] = vstart[t] + vcount[t]
+    boxes = np.empty((ntl, 4), np.int64)
+    for t in range(ntl):
+        ti = t // ntc
+        tj = t - ti * ntc
+        boxes[t, 0] = ti * TILE - shift
+        boxes[t, 1] = (ti + 1) * TILE - shift
+        boxes[t, 2] = tj * TILE - shift
+        boxes[t, 3] = (tj + 1) * TILE - shift
+    nt = 0
+    for t in range(ntl):
+        if work[t] > 0:
+            nt += 1
+    tiles = np.empty(nt, np.int64)
+    nt = 0
+    for t in range(ntl):
+        if work[t] > 0:
+            tiles[nt] = t
+            nt += 1
+    order = np.argsort(-work[tiles], kind="mergesort")
+    return cs, tstart, vstart, boxes, tiles[order]
+
+
 @kernel(parallel=True)
 def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-                max_live, hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, quick,
-                nth):
-    """:func:`_greedy` in each tile of ``tiles`` (their vertices never meet, so the
-    order they run in cannot change the result); a removal reaching out of its
-    tile is deferred. The candidates of tile i are cands[tstart[i]:tstart[i+1]];
-    vstart[i+1] - vstart[i] vertices live in it (what its queue and its freed
-    slots are sized by). Triangle slots are recycled within a tile; the freed
-    ones and the counters are merged in tile order afterwards. ``max_live`` (one
-    tile only: --max-triangles) stops once at most that many triangles are left.
-    ``nth`` threads run the tiles, each taking the next one left in ``tiles``."""
+                max_live, hole_mode, hbound, since, only, given, shift, nrows, quick, nth):
+    """:func:`_greedy` in each tile (their vertices never meet, so the order they
+    run in cannot change the result); a removal reaching out of its tile is
+    deferred. The candidates are :func:`_candidates` (``since`` >= 0), else
+    ``given``; the tiles are :func:`_tiling`'s for ``shift``. Triangle slots are
+    recycled within a tile; the freed ones and the counters are merged in tile
+    order afterwards. ``max_live`` (one tile only: --max-triangles) stops once at
+    most that many triangles are left. ``nth`` threads run the tiles, each taking
+    the next one left. Returns the vertices removed and the deferred ones
+    (live, ascending)."""
+    cands = _candidates(TI, VI, cnt, fixed, since, only) if since >= 0 else given
+    cands, tstart, vstart, boxes, tiles = _tiling(VI, cnt, cands, shift, nrows, ncols)
     nv = cnt[NV]
+    status = np.zeros(nv, np.uint8)
     pos = np.full(nv, -1, np.int32)
     dirty = np.zeros(nv, np.uint8)
     off = np.full(nv, -1, np.int64)
@@ -407,86 +509,47 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
         for i in range(counts[it, 2]):
             free[cnt[NFREE]] = gfree[f0 + i]
             cnt[NFREE] += 1
-    return removed
+    nd = 0
+    for v in range(nv):
+        if status[v] == DEFERRED and VI[v, VHE] >= 0:
+            nd += 1
+    deferred = np.empty(nd, np.int64)
+    nd = 0
+    for v in range(nv):
+        if status[v] == DEFERRED and VI[v, VHE] >= 0:
+            deferred[nd] = v
+            nd += 1
+    return removed, deferred
 
 
-TILE = 192  # samples a side of the tiles the clean-up runs in (fixed: results do not
-# depend on how many threads run them)
+NONE = np.zeros(0, np.uint8)
+NO_VERTICES = np.zeros(0, np.int64)
 
 
-def _touched(hm, since: int) -> np.ndarray:
-    """Live, non-fixed vertices of triangles made at epoch ``since`` or later."""
-    T = hm.TI[: int(hm.cnt[NT])]
-    nv = int(hm.cnt[NV])
-    mark = np.zeros(nv, np.bool_)
-    mark[T[(T[:, TA] >= 0) & (T[:, TSTAMP] >= since), :3].ravel()] = True
-    mark &= (hm.VI[:nv, VHE] >= 0) & (hm.fixed[:nv] == 0)
-    return np.flatnonzero(mark).astype(np.int64)
-
-
-def _phase(hm, bound, cands, tstart, vstart, tiles, boxes, status, max_live=0,
-           hole_mode=REGULAR, quick=False) -> int:
-    return int(_tile_phase(*hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live),
-                           int(hole_mode), hm.bound, cands, tstart, vstart, tiles, boxes, status,
-                           bool(quick), max(1, numba.get_num_threads())))
-
-
-def _everywhere(hm, bound, cands, max_live=0, hole_mode=REGULAR, quick=False) -> int:
-    """The greedy removal over the whole mesh at once (one tile without bounds)."""
-    nv = int(hm.cnt[NV])
-    live = int(np.count_nonzero(hm.VI[:nv, VHE] >= 0))
-    return _phase(hm, bound, cands, np.array([0, len(cands)]), np.array([0, live]),
-                  np.zeros(1, np.int64), np.array([[0, -1, 0, -1]], np.int64),
-                  np.zeros(nv, np.uint8), max_live, hole_mode, quick)
+def _phase(hm, bound, since, only, given, shift, max_live=0, hole_mode=REGULAR, quick=False):
+    removed, deferred = _tile_phase(
+        *hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live), int(hole_mode),
+        hm.bound, int(since), only, given, int(shift), int(hm.nrows), bool(quick),
+        max(1, numba.get_num_threads()))
+    return int(removed), deferred
 
 
 def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int = REGULAR,
              tiled: bool = False, quick: bool = False, only=None) -> int:
     """Bound-keeping vertex removal over the vertices touched since epoch ``since``
     (and marked in ``only``, by vertex, when given): in tiles (in parallel; see
-    :func:`_tile_phase`), or over the whole mesh at once."""
-    touched = _touched(hm, int(since))
-    cands = touched if only is None else touched[only[touched] != 0]
+    :func:`_tile_phase`), or over the whole mesh at once. A removal that waited in
+    the tiles (its hole reached out of its tile) is tried in tiles shifted by half
+    a tile, and the few still waiting then over the whole mesh at once."""
+    only = NONE if only is None else only
     if not tiled or max_live:
-        return _everywhere(hm, bound, cands, max_live, hole_mode, quick)
-    nv = int(hm.cnt[NV])
-    status = np.zeros(nv, np.uint8)
-    removed = 0
-    live = np.flatnonzero(hm.VI[:nv, VHE] >= 0)
-    for shift in (0, TILE // 2):
-        ntr = (hm.nrows + shift) // TILE + 1
-        ntc = (hm.ncols + shift) // TILE + 1
-
-        def tile_of(v):
-            return (((hm.VI[v, VR].astype(np.int64) + shift) // TILE) * ntc
-                    + (hm.VI[v, VC].astype(np.int64) + shift) // TILE)
-
-        tid = tile_of(cands)
-        order = np.argsort(tid, kind="stable")
-        cs = cands[order]
-        tstart = np.searchsorted(tid[order], np.arange(ntr * ntc + 1))
-        vstart = np.concatenate([[0], np.cumsum(np.bincount(tile_of(live),
-                                                            minlength=ntr * ntc))])
-        ti, tj = np.divmod(np.arange(ntr * ntc), ntc)
-        boxes = np.stack([ti * TILE - shift, (ti + 1) * TILE - shift,
-                          tj * TILE - shift, (tj + 1) * TILE - shift], axis=1).astype(np.int64)
-        work = np.diff(tstart)
-        # all tiles at once: a removal reads and writes only triangles whose three
-        # vertices lie in its tile (see _local), so no tile sees another's work
-        tiles = np.flatnonzero(work > 0)
-        # the threads take the tiles in this order: the largest first, so that
-        # the last ones taken are short (only the timing depends on this)
-        tiles = tiles[np.argsort(-work[tiles], kind="stable")].astype(np.int64)
-        removed += _phase(hm, bound, cs, tstart, vstart, tiles, boxes, status,
-                          hole_mode=hole_mode, quick=quick)
-        # every deferred vertex goes on to the shifted tiles, also one that was
-        # not a candidate (a neighbour's removal made it removable)
-        cands = np.flatnonzero((status == DEFERRED) & (hm.VI[:nv, VHE] >= 0)).astype(np.int64)
-        status[:] = 0
-        if not len(cands):
+        return _phase(hm, bound, since, only, NO_VERTICES, WHOLE, max_live, hole_mode, quick)[0]
+    removed, waiting = _phase(hm, bound, since, only, NO_VERTICES, 0, 0, hole_mode, quick)
+    for shift in (TILE // 2, WHOLE):
+        if not len(waiting):
             break
-    if len(cands):
-        removed += _everywhere(hm, bound, cands, 0, hole_mode, quick)
+        n, waiting = _phase(hm, bound, -1, NONE, waiting, shift, 0, hole_mode, quick)
+        removed += n
     return removed
 
 

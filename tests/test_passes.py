@@ -126,7 +126,7 @@ def test_after_a_swap_pass_only_vertices_that_gained_can_go(seed, bound, kind):
     else:
         flips = swap(ref, 0.7, bound=bound, rounds=1, everywhere=True, gained=gained)
     assert flips > 0 and gained.sum() > 0
-    touched = cleanup._touched(ref, since)
+    touched = cleanup._candidates(ref.TI, ref.VI, ref.cnt, ref.fixed, since, cleanup.NONE)
     left_out = touched[gained[touched] == 0]
     assert len(left_out) > 0
     args = ref.mesh_args()
