@@ -391,6 +391,12 @@ def _candidates(TI, VI, cnt, fixed, since, only):
     return out
 
 
+@helper(inline="always")
+def _tile_of(VI, v, shift, ntc):
+    """The tile vertex v lies in, on the grid shifted by ``shift`` with ``ntc`` columns."""
+    return ((VI[v, VR] + shift) // TILE) * ntc + (VI[v, VC] + shift) // TILE
+
+
 @njit
 def _tiling(VI, cnt, cands, shift, nrows, ncols):
     """The tiles of a phase: the candidates by tile (cs, tile i's at cs[tstart[i]:
@@ -413,15 +419,14 @@ def _tiling(VI, cnt, cands, shift, nrows, ncols):
         boxes = np.zeros((1, 4), np.int64)
         boxes[0, 1] = -1
         boxes[0, 3] = -1
-        return cands.copy(), tstart, vstart, boxes, np.zeros(1, np.int64)
+        return cands, tstart, vstart, boxes, np.zeros(1, np.int64)
     ntr = (nrows + shift) // TILE + 1
     ntc = (ncols + shift) // TILE + 1
     ntl = ntr * ntc
     work = np.zeros(ntl, np.int64)
     tid = np.empty(nc, np.int64)
     for i in range(nc):
-        v = cands[i]
-        t = ((VI[v, VR] + shift) // TILE) * ntc + (VI[v, VC] + shift) // TILE
+        t = _tile_of(VI, cands[i], shift, ntc)
         tid[i] = t
         work[t] += 1
     tstart = np.zeros(ntl + 1, np.int64)
@@ -435,7 +440,7 @@ def _tiling(VI, cnt, cands, shift, nrows, ncols):
     vcount = np.zeros(ntl, np.int64)
     for v in range(nv):
         if VI[v, VHE] >= 0:
-            vcount[((VI[v, VR] + shift) // TILE) * ntc + (VI[v, VC] + shift) // TILE] += 1
+            vcount[_tile_of(VI, v, shift, ntc)] += 1
     vstart = np.zeros(ntl + 1, np.int64)
     for t in range(ntl):
         vstart[t + 1] = vstart[t] + vcount[t]
