@@ -6,7 +6,7 @@ import os
 import unicodedata
 
 __all__ = ["HeightmeshError", "InputError", "OptionError", "OutputError", "CheckFailed",
-           "shown"]
+           "shown", "interrupted"]
 
 _NAMED = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
 # control, format (bidi overrides), line/paragraph separators, lone surrogates, private use
@@ -83,3 +83,18 @@ class CheckFailed(HeightmeshError):
     """A requested check failed (exit 1): a bound, a regression, a mesh fault."""
 
     exit_code = 1
+
+
+def interrupted(err: BaseException) -> bool:
+    """Whether ``err`` is an interrupt (Ctrl-C, or SIGTERM in the CLI) in another
+    exception's clothes. A signal whose handler runs while a compiled kernel's
+    result is handed back to Python (numba boxing an array) leaves CPython's
+    ``SystemError: ... returned a result with an exception set``, with the
+    KeyboardInterrupt as its cause: that is an interrupt, not a bug."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False

@@ -281,9 +281,52 @@ def test_internal_error_exits_5(pgm, tmp_path, monkeypatch):
     assert "internal error" in r.output and "Traceback" not in r.output
 
 
+def _interrupt_while_boxing(*a, **k):
+    # what a signal handled while numba hands a kernel's array back leaves behind
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as ki:
+        raise SystemError("<function _tile_phase> returned a result with an exception set") from ki
+
+
+@pytest.mark.parametrize("batch", [False, True])
+def test_an_interrupt_inside_a_kernel_result_exits_130(pgm, tmp_path, monkeypatch, batch):
+    import heightmesh.pipeline as pipeline
+
+    monkeypatch.setattr(pipeline, "mesh", _interrupt_while_boxing)
+    if batch:
+        other = tmp_path / "other.pgm"
+        other.write_bytes(pgm.read_bytes())
+        # one after another in this process (workers are other processes)
+        args = ["mesh", str(pgm), str(other), "--out-dir", str(tmp_path / "out"), "--format",
+                "glb", "--workers", "1"]
+    else:
+        args = ["mesh", str(pgm), "-o", str(tmp_path / "m.glb")]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 130, r.output
+    assert "interrupted" in r.output and "internal error" not in r.output
+    assert not (tmp_path / "m.glb").exists()
+    assert not list(tmp_path.glob("out/*.glb"))
+
+
+def test_interrupted_looks_through_the_cause_chain():
+    from heightmesh.errors import interrupted
+
+    try:
+        _interrupt_while_boxing()
+    except SystemError as err:
+        assert interrupted(err)
+    assert not interrupted(SystemError("a bug"))
+    loop = ValueError("x")
+    loop.__context__ = RuntimeError("y")
+    loop.__context__.__context__ = loop  # a cycle ends the walk
+    assert not interrupted(loop)
+
+
 @pytest.mark.slow
 def test_sigterm_exits_130_and_leaves_nothing(tmp_path):
-    big = write_pgm(tmp_path / "big.pgm", hill(400, 400))
+    # large enough that the run is still going when the signal comes (1.5 s in)
+    big = write_pgm(tmp_path / "big.pgm", hill(800, 800))
     out = tmp_path / "out.glb"
     code = (
         "import os, signal, threading, sys\n"

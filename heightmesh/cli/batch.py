@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from ..errors import CheckFailed, HeightmeshError, OutputError, shown
+from ..errors import CheckFailed, HeightmeshError, OutputError, interrupted, shown
 from ..job import Job, run_job_checked
 
 
@@ -193,6 +193,8 @@ def run_one(job: Job, opts, kw: dict, debug: bool, mesher=None) -> Job:
     except (KeyboardInterrupt, click.exceptions.Exit):
         raise
     except Exception as err:
+        if interrupted(err):
+            raise KeyboardInterrupt from err
         if debug:
             import traceback
 

@@ -11,7 +11,7 @@ import sys
 import click
 
 from .. import __version__
-from ..errors import CheckFailed, HeightmeshError, InputError, OutputError, shown
+from ..errors import CheckFailed, HeightmeshError, InputError, OutputError, interrupted, shown
 from .eval import eval_cmd
 from .info import info
 from .mesh import mesh_cmd
@@ -66,6 +66,9 @@ class HeightmeshGroup(click.Group):
 
             _fail(out_of_memory(None, err), debug, 3)
         except Exception as err:  # a bug: one line, the traceback with --debug
+            if interrupted(err):
+                click.echo("heightmesh: interrupted", err=True)
+                sys.exit(130)
             _fail(RuntimeError(f"internal error: {type(err).__name__}: {err}"), debug, 5)
 
     def main(self, *args, **kwargs):
