@@ -309,6 +309,28 @@ def test_an_interrupt_inside_a_kernel_result_exits_130(pgm, tmp_path, monkeypatc
     assert not list(tmp_path.glob("out/*.glb"))
 
 
+def test_tiles_interrupted_inside_a_kernel_result_exits_130_and_sweeps(pgm, tmp_path,
+                                                                      monkeypatch):
+    import contextlib
+
+    import heightmesh.distributed as distributed
+    import heightmesh.tiled as tiled
+
+    out = tmp_path / "tiles"
+
+    def run_tiles(*a, **k):
+        out.mkdir()
+        (out / ".0_0.glb.1234.tmp").write_bytes(b"half a tile")  # a killed writer's
+        _interrupt_while_boxing()
+
+    monkeypatch.setattr(distributed, "engine", lambda *a, **k: contextlib.nullcontext(None))
+    monkeypatch.setattr(tiled, "run_tiles", run_tiles)
+    r = CliRunner().invoke(main, ["tiles", str(pgm), "--max-error", "1", "--out-dir", str(out)])
+    assert r.exit_code == 130, r.output
+    assert "interrupted" in r.output and "internal error" not in r.output
+    assert list(out.iterdir()) == []
+
+
 def test_interrupted_looks_through_the_cause_chain():
     from heightmesh.errors import interrupted
 

@@ -7,7 +7,7 @@ import inspect
 
 import click
 
-from ..errors import CheckFailed
+from ..errors import CheckFailed, interrupted
 from .options import (EXIT_HELP, TILED_HELP, build_options, check_cluster, check_report_png,
                       check_tiled, cluster_options, format_list, input_options, mesh_options,
                       read_kw, run_options)
@@ -129,6 +129,11 @@ def tiles_cmd(ctx, input, out_dir, tile_size, formats, resume, tileset, lod_leve
         # the cluster is closed: what a killed writer left goes too
         sweep_temporaries(out_dir)
         raise
+    except Exception as err:
+        if not interrupted(err):
+            raise
+        sweep_temporaries(out_dir)
+        raise KeyboardInterrupt from err
     for f in out["failed"]:
         click.echo(f"heightmesh: error: {failure_text(f)}", err=True)
         if debug and f.trace:
