@@ -366,6 +366,11 @@ def _take(typingctx, counter):
 TILE = 192  # samples a side of the tiles the clean-up runs in (fixed: results do not
 # depend on how many threads run them)
 WHOLE = -1  # a phase's shift for one tile without bounds: the whole mesh at once
+# a phase with fewer candidates (or one tile) runs on the calling thread: a parallel
+# loop costs a few us to start when its threads are awake, but a median of 2 ms when
+# another process keeps a core busy and a thread must wait for it; this many
+# candidates take about 5 ms on one thread
+PARALLEL_CANDIDATES = 1024
 
 
 @njit
@@ -476,7 +481,8 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     recycled within a tile; the freed ones and the counters are merged in tile
     order afterwards. ``max_live`` (one tile only: --max-triangles) stops once at
     most that many triangles are left. ``nth`` threads run the tiles, each taking
-    the next one left. Returns the vertices removed and the deferred ones
+    the next one left; a phase of one tile or fewer than PARALLEL_CANDIDATES
+    candidates runs on the calling thread alone. Returns the vertices removed and the deferred ones
     (live, ascending)."""
     cands = _candidates(TI, VI, cnt, fixed, since, only) if since >= 0 else given
     cands, tstart, vstart, boxes, tiles = _tiling(VI, cnt, cands, shift, nrows, ncols)
@@ -492,18 +498,26 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     nt = tiles.shape[0]
     counts = np.zeros((nt, 4), np.int64)
     gfree = np.empty(2 * nall + 2 * MAXPOLY * (vstart.shape[0] + 1), np.int32)
-    # each thread takes the next tile not yet taken until none is left (numba's
-    # workqueue would give each a fixed share of the loop, and tile times vary)
-    taken = np.zeros(1, np.int64)
-    for _ in prange(min(nth, nt)):
-        it = _take(taken)
-        while it < nt:
-            # the body is a function: numba hoists array allocations written in a
-            # prange loop out of it, which would share them between threads
+    if nt < 2 or nth < 2 or cands.shape[0] < PARALLEL_CANDIDATES:
+        # on this thread: no parallel region to start (and none whose other
+        # thread must first get a core back when the machine is busy)
+        for it in range(nt):
             _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
                   hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, hkey, htie,
                   pos, dirty, heap, gfree, counts[it], off, quick)
+    else:
+        # each thread takes the next tile not yet taken until none is left (numba's
+        # workqueue would give each a fixed share of the loop, and tile times vary)
+        taken = np.zeros(1, np.int64)
+        for _ in prange(min(nth, nt)):
             it = _take(taken)
+            while it < nt:
+                # the body is a function: numba hoists array allocations written in a
+                # prange loop out of it, which would share them between threads
+                _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy,
+                      max_live, hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes,
+                      status, hkey, htie, pos, dirty, heap, gfree, counts[it], off, quick)
+                it = _take(taken)
     removed = 0
     for it in range(nt):
         ti = tiles[it]

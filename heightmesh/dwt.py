@@ -51,27 +51,51 @@ def _row_pass(row, n, lo, hi, a, d):
         d[p] = sh
 
 
-@kernel(parallel=True)
-def _dwt2(x, lo, hi, cA, cH, cV, cD):
+@helper
+def _output_row(x, lo, hi, cA, cH, cV, cD, o, rl, rh):
+    """Output row ``o`` of all four bands: the column pass into ``rl``/``rh`` (zeroed
+    here), then each one's row pass."""
     n0, n1 = x.shape
     F = lo.size
     h = F // 2
+    for c in range(n1):
+        rl[c] = 0.0
+        rh[c] = 0.0
+    i = h + 2 * o
+    for t in range(F):
+        j, r = _tap(i, t, n0)
+        fl = lo[j]
+        fh = hi[j]
+        if fl != 0.0:
+            for c in range(n1):
+                rl[c] += fl * x[r, c]
+        if fh != 0.0:
+            for c in range(n1):
+                rh[c] += fh * x[r, c]
+    _row_pass(rl, n1, lo, hi, cA[o], cV[o])
+    _row_pass(rh, n1, lo, hi, cH[o], cD[o])
+
+
+@kernel(parallel=True)
+def _dwt2(x, lo, hi, cA, cH, cV, cD):
+    n0, n1 = x.shape
     for o in prange(n0 // 2):
-        rl = np.zeros(n1)
-        rh = np.zeros(n1)
-        i = h + 2 * o
-        for t in range(F):
-            j, r = _tap(i, t, n0)
-            fl = lo[j]
-            fh = hi[j]
-            if fl != 0.0:
-                for c in range(n1):
-                    rl[c] += fl * x[r, c]
-            if fh != 0.0:
-                for c in range(n1):
-                    rh[c] += fh * x[r, c]
-        _row_pass(rl, n1, lo, hi, cA[o], cV[o])
-        _row_pass(rh, n1, lo, hi, cH[o], cD[o])
+        _output_row(x, lo, hi, cA, cH, cV, cD, o, np.empty(n1), np.empty(n1))
+
+
+@kernel
+def _dwt2_serial(x, lo, hi, cA, cH, cV, cD):
+    n0, n1 = x.shape
+    rl = np.empty(n1)
+    rh = np.empty(n1)
+    for o in range(n0 // 2):
+        _output_row(x, lo, hi, cA, cH, cV, cD, o, rl, rh)
+
+
+# below this many samples a level runs on one thread: a parallel loop costs a few µs to
+# start when its threads are awake, but a median of 2 ms when another process keeps a
+# core busy, and one level of a 2^20-sample array takes a few ms on one thread
+PARALLEL_DWT = 1 << 20
 
 
 def dwt2_level(x: np.ndarray, w: pywt.Wavelet):
@@ -84,22 +108,38 @@ def dwt2_level(x: np.ndarray, w: pywt.Wavelet):
         return pywt.dwt2(x, w, mode="periodization")
     x = np.ascontiguousarray(x)
     cA, cH, cV, cD = (np.empty((n0 // 2, n1 // 2)) for _ in range(4))
-    _dwt2(x, lo, hi, cA, cH, cV, cD)
+    (_dwt2 if x.size >= PARALLEL_DWT else _dwt2_serial)(x, lo, hi, cA, cH, cV, cD)
     return cA, (cH, cV, cD)
+
+
+@helper
+def _place_row(band, r1, r2, c1, c2, out, j):
+    a = band[r1[j]]
+    b = band[r2[j]]
+    for i in range(c1.size):
+        p = c1[i]
+        q = c2[i]
+        # down the column first, then along the row, as two np.where passes would
+        u = b[p] if abs(b[p]) > abs(a[p]) else a[p]
+        v = b[q] if abs(b[q]) > abs(a[q]) else a[q]
+        out[j, i] = v if abs(v) > abs(u) else u
 
 
 @kernel(parallel=True)
 def _place(band, r1, r2, c1, c2, out):
     for j in prange(r1.size):
-        a = band[r1[j]]
-        b = band[r2[j]]
-        for i in range(c1.size):
-            p = c1[i]
-            q = c2[i]
-            # down the column first, then along the row, as two np.where passes would
-            u = b[p] if abs(b[p]) > abs(a[p]) else a[p]
-            v = b[q] if abs(b[q]) > abs(a[q]) else a[q]
-            out[j, i] = v if abs(v) > abs(u) else u
+        _place_row(band, r1, r2, c1, c2, out, j)
+
+
+@kernel
+def _place_serial(band, r1, r2, c1, c2, out):
+    for j in range(r1.size):
+        _place_row(band, r1, r2, c1, c2, out, j)
+
+
+# below this many squares a band is placed on one thread: starting the parallel
+# loop costs ~70 us a call, the whole placement of a 256 x 256 band about as much
+PARALLEL_PLACE = 1 << 16
 
 
 def place(band: np.ndarray, rows, cols) -> np.ndarray:
@@ -108,6 +148,7 @@ def place(band: np.ndarray, rows, cols) -> np.ndarray:
     magnitude, the first on a tie; a pure choice, so no number changes."""
     (r1, r2), (c1, c2) = rows, cols
     out = np.empty((r1.size, c1.size))
-    _place(np.ascontiguousarray(band), r1.astype(np.int64), r2.astype(np.int64),
-           c1.astype(np.int64), c2.astype(np.int64), out)
+    run = _place if out.size >= PARALLEL_PLACE else _place_serial
+    run(np.ascontiguousarray(band), r1.astype(np.int64), r2.astype(np.int64),
+        c1.astype(np.int64), c2.astype(np.int64), out)
     return out

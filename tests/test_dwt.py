@@ -76,3 +76,42 @@ def test_place_is_the_two_resamples(n0, n1, t0, t1, s0, s1, data):
     want = _resample(_resample(band, 0, t0, s0, ny), 1, t1, s1, nx)
     got = place(band, _neighbours(n0, t0, s0, ny), _neighbours(n1, t1, s1, nx))
     assert same_bits(got, want)  # ties (|a| = |b|) keep the first, as np.where does
+
+
+def test_small_and_large_bands_place_alike():
+    """``place`` runs small bands on one thread (``_place_serial``) and large ones in
+    parallel (``_place``): the same choice either way, bit for bit, on both sides of
+    the size where it switches."""
+    from heightmesh.dwt import PARALLEL_PLACE, _place, _place_serial
+
+    rng = np.random.default_rng(3)
+    side = int(np.sqrt(PARALLEL_PLACE))
+    for n in (side - 1, side, side + 1):
+        band = np.round(rng.normal(0, 3, (n + 2, n + 3)) * 4) / 4  # ties in magnitude
+        rows = _neighbours(n + 2, 0.49, 1, n)
+        cols = _neighbours(n + 3, -0.5, 0, n)
+        want = _resample(_resample(band, 0, 0.49, 1, n), 1, -0.5, 0, n)
+        args = [np.ascontiguousarray(band)] + [a.astype(np.int64) for a in (*rows, *cols)]
+        a = np.empty((n, n))
+        b = np.empty((n, n))
+        _place(*args, a)
+        _place_serial(*args, b)
+        assert same_bits(a, want) and same_bits(b, want)
+        assert same_bits(place(band, rows, cols), want)
+
+
+def test_large_and_small_levels_transform_alike():
+    """A level of PARALLEL_DWT samples or more runs in parallel (``_dwt2``), a smaller
+    one on one thread (``_dwt2_serial``): PyWavelets' numbers either way."""
+    from heightmesh.dwt import PARALLEL_DWT
+
+    rng = np.random.default_rng(11)
+    side = int(np.sqrt(PARALLEL_DWT))
+    for shape in ((side, side - 2), (side, side), (side + 2, side)):
+        x = rng.normal(0, 50, shape).cumsum(axis=1)
+        for name in ("bior2.2", "haar"):
+            w = pywt.Wavelet(name)
+            want_a, want_d = pywt.dwt2(x, w, mode="periodization")
+            got_a, got_d = dwt2_level(x, w)
+            assert same_bits(got_a, want_a)
+            assert all(same_bits(g, e) for g, e in zip(got_d, want_d))

@@ -31,7 +31,9 @@ def _mesh_cli(tmp_path, tag, threads):
 
 
 def test_same_bytes_on_one_thread_and_two(tmp_path):
-    # fbm_257 spans 25 of the clean-up's tiles, so two threads do run it in parallel
+    # fbm_257 spans 25 of the clean-up's tiles, so two threads do run its first removal
+    # phase in parallel; its later phases have fewer than cleanup.PARALLEL_CANDIDATES
+    # candidates and run on the calling thread (on one thread, every phase does)
     one, rep1 = _mesh_cli(tmp_path, "one", 1)
     two, rep2 = _mesh_cli(tmp_path, "two", 2)
     again, rep3 = _mesh_cli(tmp_path, "again", 2)
