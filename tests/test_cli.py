@@ -364,6 +364,66 @@ def test_sigterm_exits_130_and_leaves_nothing(tmp_path):
     assert [f.name for f in tmp_path.iterdir()] == ["big.pgm"]
 
 
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_a_signal_while_the_kernels_compile_exits_130(tmp_path, signame):
+    # an empty kernel cache, and the signal sent from inside the hook LLVM calls back when
+    # it has compiled a module: an interrupt raised there used to be printed and dropped
+    # ("Exception ignored on calling ctypes callback function"), and the run went on to
+    # the end (exit 0) or failed with "no compiled object" (exit 5)
+    big = write_pgm(tmp_path / "big.pgm", hill(60, 60))
+    out = tmp_path / "out.glb"
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    code = (
+        "import os, signal, sys\n"
+        "import numba.core.codegen as cg\n"
+        "from heightmesh.cli import main\n"
+        "hook = cg.CPUCodeLibrary._object_compiled_hook.__func__\n"
+        "sent = []\n"
+        "def signalling(cls, ll_module, buf):\n"
+        "    if not sent:\n"
+        f"        sent.append(1); os.kill(os.getpid(), signal.{signame})\n"
+        "    return hook(cls, ll_module, buf)\n"
+        "cg.CPUCodeLibrary._object_compiled_hook = classmethod(signalling)\n"
+        f"sys.argv = ['heightmesh', 'mesh', {str(big)!r}, '--max-error', '0.5', '-o', {str(out)!r}]\n"
+        "main()\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, NUMBA_CACHE_DIR=str(cache)))
+    assert p.returncode == 130, p.stderr
+    assert "compiling kernels" in p.stderr and "Exception ignored" not in p.stderr
+    assert not out.exists()
+
+
+def test_a_signal_in_an_llvm_callback_is_sent_again(monkeypatch):
+    import signal
+    import types
+
+    cli = sys.modules["heightmesh.cli.main"]
+
+    def frame(name, back=None):
+        return types.SimpleNamespace(f_globals={"__name__": name}, f_back=back)
+
+    numba_frame = frame("numba.core.codegen")
+    callback = frame("llvmlite.binding.executionengine", back=numba_frame)
+    assert cli._in_llvm_callback(callback)
+    assert cli._in_llvm_callback(frame("numba.core.caching", back=callback))
+    assert not cli._in_llvm_callback(numba_frame)
+    assert not cli._in_llvm_callback(None)
+    sent = []
+    monkeypatch.setattr(cli.os, "kill", lambda pid, sig: sent.append((pid, sig)))
+    monkeypatch.setattr(cli, "RESEND_SECONDS", 0.0)
+    cli._on_signal(signal.SIGTERM, callback)  # no exception: it would be dropped there
+    for _ in range(200):
+        if sent:
+            break
+        import time
+        time.sleep(0.01)
+    assert sent == [(os.getpid(), signal.SIGTERM)]
+    with pytest.raises(KeyboardInterrupt):
+        cli._on_signal(signal.SIGTERM, numba_frame)
+
+
 def test_emit_levels_writes_each_refined_level(pgm, tmp_path):
     rep = tmp_path / "r.json"
     r = run_cli(*["mesh", pgm, "--max-error", "1", "-o", tmp_path / "m.glb", "--emit-levels",

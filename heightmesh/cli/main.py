@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 
 import click
 
@@ -20,7 +21,30 @@ from .regress import regress_cmd
 from .tiles import tiles_cmd
 
 
-def _on_sigterm(signum, frame):  # pragma: no cover - exercised through a subprocess
+RESEND_SECONDS = 0.05
+
+
+def _in_llvm_callback(frame) -> bool:
+    """Whether the signal came while Python code that LLVM called back was running:
+    numba's compiler gets llvmlite's object-cache notice as a ctypes callback, and an
+    exception raised there is printed and dropped (the run then went on to the end, or
+    failed later with 'no compiled object')."""
+    while frame is not None:
+        if str(frame.f_globals.get("__name__", "")).startswith("llvmlite."):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _on_signal(signum, frame):  # pragma: no cover - exercised through a subprocess
+    """SIGTERM and SIGINT: the interrupt, raised where it cannot be dropped (inside an
+    LLVM callback it is sent again a moment later, when the compiler is back in
+    ordinary code)."""
+    if _in_llvm_callback(frame):
+        again = threading.Timer(RESEND_SECONDS, os.kill, (os.getpid(), signum))
+        again.daemon = True
+        again.start()
+        return
     raise KeyboardInterrupt
 
 
@@ -72,15 +96,20 @@ class HeightmeshGroup(click.Group):
             _fail(RuntimeError(f"internal error: {type(err).__name__}: {err}"), debug, 5)
 
     def main(self, *args, **kwargs):
-        try:
-            signal.signal(signal.SIGTERM, _on_sigterm)
-        except ValueError:  # not the main thread (e.g. inside a test runner thread)
-            pass
+        before = {}
+        for s in (signal.SIGTERM, signal.SIGINT):
+            try:
+                before[s] = signal.signal(s, _on_signal)
+            except ValueError:  # not the main thread (e.g. inside a test runner thread)
+                pass
         try:
             return super().main(*args, **kwargs)
         except KeyboardInterrupt:
             click.echo("heightmesh: interrupted", err=True)
             sys.exit(130)
+        finally:
+            for s, handler in before.items():
+                signal.signal(s, handler if handler is not None else signal.SIG_DFL)
 
 
 @click.group(cls=HeightmeshGroup, epilog=EXIT_HELP,
