@@ -482,8 +482,8 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     order afterwards. ``max_live`` (one tile only: --max-triangles) stops once at
     most that many triangles are left. ``nth`` threads run the tiles, each taking
     the next one left; a phase of one tile or fewer than PARALLEL_CANDIDATES
-    candidates runs on the calling thread alone. Returns the vertices removed and the deferred ones
-    (live, ascending)."""
+    candidates runs on the calling thread alone. Returns the vertices removed and
+    the deferred ones (live, ascending)."""
     cands = _candidates(TI, VI, cnt, fixed, since, only) if since >= 0 else given
     cands, tstart, vstart, boxes, tiles = _tiling(VI, cnt, cands, shift, nrows, ncols)
     nv = cnt[NV]

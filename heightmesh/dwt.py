@@ -114,6 +114,7 @@ def dwt2_level(x: np.ndarray, w: pywt.Wavelet):
 
 @helper
 def _place_row(band, r1, r2, c1, c2, out, j):
+    """Square row ``j`` of :func:`place`."""
     a = band[r1[j]]
     b = band[r2[j]]
     for i in range(c1.size):

@@ -385,7 +385,8 @@ def test_a_signal_while_the_kernels_compile_exits_130(tmp_path, signame):
         f"        sent.append(1); os.kill(os.getpid(), signal.{signame})\n"
         "    return hook(cls, ll_module, buf)\n"
         "cg.CPUCodeLibrary._object_compiled_hook = classmethod(signalling)\n"
-        f"sys.argv = ['heightmesh', 'mesh', {str(big)!r}, '--max-error', '0.5', '-o', {str(out)!r}]\n"
+        f"sys.argv = ['heightmesh', 'mesh', {str(big)!r}, '--max-error', '0.5',"
+        f" '-o', {str(out)!r}]\n"
         "main()\n"
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
@@ -422,6 +423,17 @@ def test_a_signal_in_an_llvm_callback_is_sent_again(monkeypatch):
     assert sent == [(os.getpid(), signal.SIGTERM)]
     with pytest.raises(KeyboardInterrupt):
         cli._on_signal(signal.SIGTERM, numba_frame)
+    # one still to be sent when a run ends is cancelled (the restored handler would kill)
+    sent.clear()
+    monkeypatch.setattr(cli, "RESEND_SECONDS", 0.3)
+    cli._on_signal(signal.SIGTERM, callback)
+    pending = list(cli._resends)
+    assert len(pending) == 1
+    assert CliRunner().invoke(main, ["--version"]).exit_code == 0
+    assert cli._resends == [] and pending[0].finished.is_set()
+    import time
+    time.sleep(0.5)
+    assert sent == []
 
 
 def test_emit_levels_writes_each_refined_level(pgm, tmp_path):

@@ -22,6 +22,7 @@ from .tiles import tiles_cmd
 
 
 RESEND_SECONDS = 0.05
+_resends: list[threading.Timer] = []  # signals to send again, cancelled when main returns
 
 
 def _in_llvm_callback(frame) -> bool:
@@ -43,6 +44,7 @@ def _on_signal(signum, frame):  # pragma: no cover - exercised through a subproc
     if _in_llvm_callback(frame):
         again = threading.Timer(RESEND_SECONDS, os.kill, (os.getpid(), signum))
         again.daemon = True
+        _resends[:] = [t for t in _resends if not t.finished.is_set()] + [again]
         again.start()
         return
     raise KeyboardInterrupt
@@ -108,6 +110,10 @@ class HeightmeshGroup(click.Group):
             click.echo("heightmesh: interrupted", err=True)
             sys.exit(130)
         finally:
+            # a signal still to be sent again came as the run ended: the outputs are
+            # complete, and under the restored handler it would kill the process
+            while _resends:
+                _resends.pop().cancel()
             for s, handler in before.items():
                 signal.signal(s, handler if handler is not None else signal.SIG_DFL)
 
