@@ -398,6 +398,7 @@ def test_a_signal_while_the_kernels_compile_exits_130(tmp_path, signame):
 
 def test_a_signal_in_an_llvm_callback_is_sent_again(monkeypatch):
     import signal
+    import time
     import types
 
     cli = sys.modules["heightmesh.cli.main"]
@@ -418,7 +419,6 @@ def test_a_signal_in_an_llvm_callback_is_sent_again(monkeypatch):
     for _ in range(200):
         if sent:
             break
-        import time
         time.sleep(0.01)
     assert sent == [(os.getpid(), signal.SIGTERM)]
     with pytest.raises(KeyboardInterrupt):
@@ -431,7 +431,6 @@ def test_a_signal_in_an_llvm_callback_is_sent_again(monkeypatch):
     assert len(pending) == 1
     assert CliRunner().invoke(main, ["--version"]).exit_code == 0
     assert cli._resends == [] and pending[0].finished.is_set()
-    import time
     time.sleep(0.5)
     assert sent == []
 

@@ -50,6 +50,11 @@ def _on_signal(signum, frame):  # pragma: no cover - exercised through a subproc
     raise KeyboardInterrupt
 
 
+def _exit_interrupted() -> None:
+    click.echo("heightmesh: interrupted", err=True)
+    sys.exit(130)
+
+
 def _fail(err: BaseException, debug: bool, code: int) -> None:
     if debug:
         import traceback
@@ -70,8 +75,7 @@ class HeightmeshGroup(click.Group):
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
         except KeyboardInterrupt:
-            click.echo("heightmesh: interrupted", err=True)
-            sys.exit(130)
+            _exit_interrupted()
         except BrokenPipeError:
             # the reader went away (`heightmesh info x --json | head`): not an error
             try:
@@ -93,8 +97,7 @@ class HeightmeshGroup(click.Group):
             _fail(out_of_memory(None, err), debug, 3)
         except Exception as err:  # a bug: one line, the traceback with --debug
             if interrupted(err):
-                click.echo("heightmesh: interrupted", err=True)
-                sys.exit(130)
+                _exit_interrupted()
             _fail(RuntimeError(f"internal error: {type(err).__name__}: {err}"), debug, 5)
 
     def main(self, *args, **kwargs):
@@ -107,8 +110,7 @@ class HeightmeshGroup(click.Group):
         try:
             return super().main(*args, **kwargs)
         except KeyboardInterrupt:
-            click.echo("heightmesh: interrupted", err=True)
-            sys.exit(130)
+            _exit_interrupted()
         finally:
             # a signal still to be sent again came as the run ended: the outputs are
             # complete, and under the restored handler it would kill the process

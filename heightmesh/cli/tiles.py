@@ -125,15 +125,13 @@ def tiles_cmd(ctx, input, out_dir, tile_size, formats, resume, tileset, lod_leve
                             resume=resume, normals=normals, ascii_ply=ascii_ply,
                             run_check=run_check, quiet=quiet, tileset=ts_opts,
                             picture=report_png is not None, region=mesh_kw.get("region"))
-    except KeyboardInterrupt:
-        # the cluster is closed: what a killed writer left goes too
-        sweep_temporaries(out_dir)
+    except BaseException as err:
+        # interrupted (also inside another exception: errors.interrupted, which the
+        # group's handler maps to 130 too): the cluster is closed, and what a killed
+        # writer left goes as well
+        if interrupted(err):
+            sweep_temporaries(out_dir)
         raise
-    except Exception as err:
-        if not interrupted(err):
-            raise
-        sweep_temporaries(out_dir)
-        raise KeyboardInterrupt from err
     for f in out["failed"]:
         click.echo(f"heightmesh: error: {failure_text(f)}", err=True)
         if debug and f.trace:
