@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numba
 from numba import njit
-from numba.core import caching, event
+from numba.core import caching, event, types
 
 from . import __version__
 
@@ -85,6 +85,9 @@ class _Locator(caching._CacheLocator):
 
     def __init__(self, py_func, py_file):
         self._lineno = py_func.__code__.co_firstlineno
+        # numba names this file when it warns that a kernel cannot be cached (built
+        # with NUMBA_OPT=0, some kernels hold dynamic globals): without it, a crash
+        self._py_file = py_file
 
     def ensure_cache_path(self):
         pass  # made and checked once, in find_cache_dir
@@ -189,8 +192,33 @@ def kernel(fn=None, **kw):
     return disp
 
 
+def _canonical(t):
+    """The type a helper is compiled for when called with an argument of type ``t``:
+    integer scalars as int64, literals as their plain type."""
+    t = types.unliteral(t)
+    if isinstance(t, types.Integer) and t.bitwidth < 64:
+        return types.int64
+    return t
+
+
 def helper(fn=None, **kw):
-    """A function called from kernels that allocates nothing (no NRT)."""
+    """A function called from kernels that allocates nothing (no NRT).
+
+    A helper is compiled once per signature of the arrays it is given: its integer
+    scalars are taken as int64 (the caller widens an int32 read from the mesh
+    arrays) and constants lose their literal type. numba would otherwise compile a
+    helper again for each mix of int32 and int64 arguments and each literal mode,
+    and every kernel above it again with it: 14 s of a cold compile were such
+    copies (bench/speed-log.md, section 13).
+    """
     if fn is None:
         return lambda f: helper(f, **kw)
-    return njit(_nrt=False, **kw)(fn)
+    disp = njit(_nrt=False, **kw)(fn)
+    typed = disp.get_call_template
+
+    def get_call_template(args, kws):
+        return typed(tuple(_canonical(a) for a in args),
+                     {k: _canonical(v) for k, v in kws.items()})
+
+    disp.get_call_template = get_call_template
+    return disp

@@ -102,3 +102,23 @@ def test_cache_folder_choice(monkeypatch, tmp_path):
     assert jit.find_cache_dir() == tmp_path / "numba" / name
     monkeypatch.setattr(jit, "_writable", lambda p: False)
     assert jit.find_cache_dir() is None
+
+
+def test_uncachable_kernel_warns_and_runs(tmp_path):
+    """With NUMBA_OPT=0 numba finds dynamic globals in a kernel and will not cache it:
+    it warns and the kernel runs (the locator once lacked the file numba names in
+    that warning, and the run died of an AttributeError)."""
+    code = (
+        "import warnings, numpy as np, pywt\n"
+        "warnings.simplefilter('always')\n"
+        "from heightmesh import dwt\n"
+        "x = np.arange(64.0).reshape(8, 8) ** 1.5\n"
+        "w = pywt.Wavelet('bior2.2')\n"
+        "a, d = dwt.dwt2_level(x, w)\n"
+        "b, e = pywt.dwt2(x, w, mode='periodization')\n"
+        "assert np.array_equal(a, b) and all(np.array_equal(p, q) for p, q in zip(d, e))\n")
+    env = dict(os.environ, NUMBA_OPT="0", NUMBA_CACHE_DIR=str(tmp_path))
+    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "Cannot cache compiled function" in r.stderr
