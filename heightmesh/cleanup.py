@@ -7,10 +7,13 @@ bound, for ``--max-triangles`` (docs/method.md, "Clean-up").
 """
 from __future__ import annotations
 
+import concurrent.futures
+import os
+
 import numba
 import numpy as np
 from llvmlite import ir
-from numba import njit, prange
+from numba import njit
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 from .jit import helper, kernel
@@ -319,30 +322,36 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
     return removed
 
 
-@njit
-def _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
-          hole_mode, hbound, cands, tstart, vstart, ti, boxes, status, hkey, htie, pos, dirty,
-          heap, gfree, counts, off, quick):
-    """One tile of :func:`_tile_phase`, with its own work arrays and counters."""
-    a = tstart[ti]
-    b = tstart[ti + 1]
-    if b <= a:
-        return
-    h0 = vstart[ti]
-    h1 = vstart[ti + 1]
-    scratch = new_scratch()
-    memos = _memo_pool(off, b - a)
-    f0 = 2 * h0 + 2 * MAXPOLY * ti
-    lfree = gfree[f0:f0 + 2 * (h1 - h0) + 2 * MAXPOLY]
-    lcnt = cnt.copy()  # the tile's own counters (its free list starts empty)
-    lcnt[NFREE] = 0
-    hc = np.zeros(1, np.int64)
-    counts[3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound, fixed, sx, sy,
-                        max_live, hole_mode, hbound, cands[a:b], hkey[h0:h1], htie[h0:h1], pos,
-                        heap[h0:h1], hc, dirty, status, boxes[ti], scratch, memos, quick)
-    counts[0] = lcnt[NLIVE] - cnt[NLIVE]
-    counts[1] = lcnt[NVLIVE] - cnt[NVLIVE]
-    counts[2] = lcnt[NFREE]
+@kernel(nogil=True)
+def _tiles(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
+           hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, hkey, htie, pos,
+           dirty, heap, gfree, counts, off, quick, taken):
+    """The tiles of :func:`_tile_phase` this thread takes, the next one not yet
+    taken each time until none is left; each with its own work arrays and
+    counters. Runs without the GIL, on as many threads as the phase starts."""
+    it = _take(taken)
+    while it < tiles.shape[0]:
+        ti = tiles[it]
+        a = tstart[ti]
+        b = tstart[ti + 1]
+        if b > a:
+            h0 = vstart[ti]
+            h1 = vstart[ti + 1]
+            scratch = new_scratch()
+            memos = _memo_pool(off, b - a)
+            f0 = 2 * h0 + 2 * MAXPOLY * ti
+            lfree = gfree[f0:f0 + 2 * (h1 - h0) + 2 * MAXPOLY]
+            lcnt = cnt.copy()  # the tile's own counters (its free list starts empty)
+            lcnt[NFREE] = 0
+            hc = np.zeros(1, np.int64)
+            counts[it, 3] = _greedy(z, zs, ncols, delta, TI, terr, VI, vid, lfree, lcnt, bound,
+                                    fixed, sx, sy, max_live, hole_mode, hbound, cands[a:b],
+                                    hkey[h0:h1], htie[h0:h1], pos, heap[h0:h1], hc, dirty,
+                                    status, boxes[ti], scratch, memos, quick)
+            counts[it, 0] = lcnt[NLIVE] - cnt[NLIVE]
+            counts[it, 1] = lcnt[NVLIVE] - cnt[NVLIVE]
+            counts[it, 2] = lcnt[NFREE]
+        it = _take(taken)
 
 
 @intrinsic
@@ -471,19 +480,10 @@ def _tiling(VI, cnt, cands, shift, nrows, ncols):
     return cs, tstart, vstart, boxes, tiles[order]
 
 
-@kernel(parallel=True)
-def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-                max_live, hole_mode, hbound, since, only, given, shift, nrows, quick, nth):
-    """:func:`_greedy` in each tile (their vertices never meet, so the order they
-    run in cannot change the result); a removal reaching out of its tile is
-    deferred. The candidates are :func:`_candidates` (``since`` >= 0), else
-    ``given``; the tiles are :func:`_tiling`'s for ``shift``. Triangle slots are
-    recycled within a tile; the freed ones and the counters are merged in tile
-    order afterwards. ``max_live`` (one tile only: --max-triangles) stops once at
-    most that many triangles are left. ``nth`` threads run the tiles, each taking
-    the next one left; a phase of one tile or fewer than PARALLEL_CANDIDATES
-    candidates runs on the calling thread alone. Returns the vertices removed and
-    the deferred ones (live, ascending)."""
+@kernel
+def _phase_setup(TI, VI, cnt, fixed, since, only, given, shift, nrows, ncols):
+    """A phase's candidates (:func:`_candidates` when ``since`` >= 0, else ``given``),
+    its tiles (:func:`_tiling`) and the work arrays its tiles share."""
     cands = _candidates(TI, VI, cnt, fixed, since, only) if since >= 0 else given
     cands, tstart, vstart, boxes, tiles = _tiling(VI, cnt, cands, shift, nrows, ncols)
     nv = cnt[NV]
@@ -495,31 +495,18 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     heap = np.zeros(nall + 1, np.int32)
     hkey = np.zeros(nall + 1)
     htie = np.zeros(nall + 1, np.int32)
-    nt = tiles.shape[0]
-    counts = np.zeros((nt, 4), np.int64)
+    counts = np.zeros((tiles.shape[0], 4), np.int64)
     gfree = np.empty(2 * nall + 2 * MAXPOLY * (vstart.shape[0] + 1), np.int32)
-    if nt < 2 or nth < 2 or cands.shape[0] < PARALLEL_CANDIDATES:
-        # on this thread: no parallel region to start (and none whose other
-        # thread must first get a core back when the machine is busy)
-        for it in range(nt):
-            _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
-                  hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes, status, hkey, htie,
-                  pos, dirty, heap, gfree, counts[it], off, quick)
-    else:
-        # each thread takes the next tile not yet taken until none is left (numba's
-        # workqueue would give each a fixed share of the loop, and tile times vary)
-        taken = np.zeros(1, np.int64)
-        for _ in prange(min(nth, nt)):
-            it = _take(taken)
-            while it < nt:
-                # the body is a function: numba hoists array allocations written in a
-                # prange loop out of it, which would share them between threads
-                _tile(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy,
-                      max_live, hole_mode, hbound, cands, tstart, vstart, tiles[it], boxes,
-                      status, hkey, htie, pos, dirty, heap, gfree, counts[it], off, quick)
-                it = _take(taken)
+    return (cands, tstart, vstart, boxes, tiles, status, hkey, htie, pos, dirty, heap, gfree,
+            counts, off)
+
+
+@kernel
+def _phase_merge(VI, free, cnt, tiles, vstart, counts, gfree, status):
+    """The tiles' counters and freed slots merged in tile order; returns the
+    vertices removed and the deferred ones (live, ascending)."""
     removed = 0
-    for it in range(nt):
+    for it in range(tiles.shape[0]):
         ti = tiles[it]
         cnt[NLIVE] += counts[it, 0]
         cnt[NVLIVE] += counts[it, 1]
@@ -529,16 +516,72 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
             free[cnt[NFREE]] = gfree[f0 + i]
             cnt[NFREE] += 1
     nd = 0
-    for v in range(nv):
+    for v in range(status.shape[0]):
         if status[v] == DEFERRED and VI[v, VHE] >= 0:
             nd += 1
     deferred = np.empty(nd, np.int64)
     nd = 0
-    for v in range(nv):
+    for v in range(status.shape[0]):
         if status[v] == DEFERRED and VI[v, VHE] >= 0:
             deferred[nd] = v
             nd += 1
     return removed, deferred
+
+
+_pool: concurrent.futures.ThreadPoolExecutor | None = None
+_pool_key = (0, 0)
+
+
+def _threads(n: int) -> concurrent.futures.ThreadPoolExecutor:
+    """A pool of ``n`` (> 0) threads for the tiles' kernel, kept between phases; made
+    again when the thread count changes, and in a forked child (which has the
+    pool's object but not its threads)."""
+    global _pool, _pool_key
+    key = (n, os.getpid())
+    if _pool is None or _pool_key != key:
+        if _pool is not None and _pool_key[1] == key[1]:
+            _pool.shutdown(wait=True)
+        _pool = concurrent.futures.ThreadPoolExecutor(max_workers=n,
+                                                      thread_name_prefix="heightmesh-tiles")
+        _pool_key = key
+    return _pool
+
+
+def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
+                max_live, hole_mode, hbound, since, only, given, shift, nrows, quick, nth):
+    """:func:`_greedy` in each tile (their vertices never meet, so the order they
+    run in cannot change the result); a removal reaching out of its tile is
+    deferred. The candidates are :func:`_candidates` (``since`` >= 0), else
+    ``given``; the tiles are :func:`_tiling`'s for ``shift``. Triangle slots are
+    recycled within a tile; the freed ones and the counters are merged in tile
+    order afterwards. ``max_live`` (one tile only: --max-triangles) stops once at
+    most that many triangles are left. ``nth`` threads run the tiles, each taking
+    the next one left; a phase of one tile or fewer than PARALLEL_CANDIDATES
+    candidates runs on the calling thread alone. Returns the vertices removed and
+    the deferred ones (live, ascending).
+
+    The threads are Python's, each running the tiles' kernel without the GIL: a
+    numba parallel loop here compiled the whole removal twice more (its loop body
+    and the kernel around it), 9 s of a cold compile (bench/speed-log.md, 13)."""
+    (cands, tstart, vstart, boxes, tiles, status, hkey, htie, pos, dirty, heap, gfree, counts,
+     off) = _phase_setup(TI, VI, cnt, fixed, since, only, given, shift, nrows, ncols)
+    nt = tiles.shape[0]
+    taken = np.zeros(1, np.int64)
+    args = (z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
+            hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, hkey, htie, pos,
+            dirty, heap, gfree, counts, off, quick, taken)
+    helpers = min(nth, nt) - 1
+    if nt < 2 or cands.shape[0] < PARALLEL_CANDIDATES:
+        # on this thread: no thread to wake (and none that must first get a core
+        # back when the machine is busy)
+        helpers = 0
+    others = [_threads(helpers).submit(_tiles, *args) for _ in range(helpers)] if helpers else []
+    try:
+        _tiles(*args)
+    finally:
+        for f in others:
+            f.result()
+    return _phase_merge(VI, free, cnt, tiles, vstart, counts, gfree, status)
 
 
 NONE = np.zeros(0, np.uint8)

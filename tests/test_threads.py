@@ -52,3 +52,77 @@ def test_same_bytes_on_one_thread_and_two(tmp_path):
     gm = GridMesh(np.stack([row, col], 1), np.asarray(ply.faces))
     assert gm.n_triangles == rep1["triangles"]
     assert_mesh_ok(gm, field, max_error=1.0)
+
+
+def test_tiles_on_two_threads_make_the_one_thread_mesh(monkeypatch):
+    # the clean-up's first removal phase runs its tiles on the calling thread and on
+    # the phase's pool (Python threads, the kernel without the GIL); on one thread it
+    # runs them all on the calling thread, and both make the same mesh
+    import copy
+    import threading
+
+    import numba
+    import pytest
+    from heightmesh import cleanup
+    from heightmesh.completion import complete
+    from heightmesh.halfedge import HalfEdgeMesh
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one core")
+    field = read(str(SAMPLE))
+    two = HalfEdgeMesh(field.z)
+    rows, cols = field.z.shape
+    two.load(GridMesh(np.array([[0, 0], [rows - 1, 0], [rows - 1, cols - 1], [0, cols - 1]]),
+                      np.array([[0, 1, 2], [0, 2, 3]])))
+    complete(two, 1.0)
+    one = copy.deepcopy(two)
+    names = []
+    tiles = cleanup._tiles
+
+    def recording(*args):
+        names.append(threading.current_thread().name)
+        return tiles(*args)
+
+    monkeypatch.setattr(cleanup, "_tiles", recording)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(2)
+        n2 = cleanup.decimate(two, 1.0, 0, tiled=True)
+        on_two = list(names)
+        names.clear()
+        numba.set_num_threads(1)
+        n1 = cleanup.decimate(one, 1.0, 0, tiled=True)
+        on_one = list(names)
+    finally:
+        numba.set_num_threads(threads)
+    assert any(n.startswith("heightmesh-tiles") for n in on_two)
+    assert on_one and not any(n.startswith("heightmesh-tiles") for n in on_one)
+    assert n1 == n2 > 0
+    a, b = one.export(), two.export()
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert_mesh_ok(a, field, max_error=1.0)
+
+
+def test_a_forked_child_gets_its_own_tile_threads():
+    # a child forked after a parallel phase holds the pool's object but none of its
+    # threads: its own phase must start new ones, not wait on threads that are gone
+    import numba
+    import pytest
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one core")
+    code = (
+        "import os, sys, numpy as np, numba\n"
+        "numba.set_num_threads(2)\n"
+        "from heightmesh.readers import read\n"
+        "from heightmesh.pipeline import mesh, MeshOptions\n"
+        f"f = read({str(SAMPLE)!r})\n"
+        "a = mesh(f, MeshOptions(max_error=1.0)).mesh\n"
+        "pid = os.fork()\n"
+        "if pid == 0:\n"
+        "    b = mesh(f, MeshOptions(max_error=1.0)).mesh\n"
+        "    os._exit(0 if np.array_equal(a.faces, b.faces) else 3)\n"
+        "_, status = os.waitpid(pid, 0)\n"
+        "sys.exit(os.waitstatus_to_exitcode(status))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
