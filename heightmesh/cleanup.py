@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import os
+import threading
 
 import numba
 import numpy as np
@@ -528,23 +529,22 @@ def _phase_merge(VI, free, cnt, tiles, vstart, counts, gfree, status):
     return removed, deferred
 
 
-_pool: concurrent.futures.ThreadPoolExecutor | None = None
-_pool_key = (0, 0)
+_pools: dict[tuple[int, int], concurrent.futures.ThreadPoolExecutor] = {}
+_pools_lock = threading.Lock()
 
 
 def _threads(n: int) -> concurrent.futures.ThreadPoolExecutor:
-    """A pool of ``n`` (> 0) threads for the tiles' kernel, kept between phases; made
-    again when the thread count changes, and in a forked child (which has the
-    pool's object but not its threads)."""
-    global _pool, _pool_key
+    """A pool of ``n`` (> 0) threads for the tiles' kernel, kept for the process: one
+    per thread count (callers on several threads may ask for different counts, and
+    none may shut down a pool another is using), made again in a forked child
+    (which has the pool's object but not its threads)."""
     key = (n, os.getpid())
-    if _pool is None or _pool_key != key:
-        if _pool is not None and _pool_key[1] == key[1]:
-            _pool.shutdown(wait=True)
-        _pool = concurrent.futures.ThreadPoolExecutor(max_workers=n,
-                                                      thread_name_prefix="heightmesh-tiles")
-        _pool_key = key
-    return _pool
+    with _pools_lock:
+        pool = _pools.get(key)
+        if pool is None:
+            pool = _pools[key] = concurrent.futures.ThreadPoolExecutor(
+                max_workers=n, thread_name_prefix="heightmesh-tiles")
+    return pool
 
 
 def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
@@ -562,7 +562,7 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
 
     The threads are Python's, each running the tiles' kernel without the GIL: a
     numba parallel loop here compiled the whole removal twice more (its loop body
-    and the kernel around it), 9 s of a cold compile (bench/speed-log.md, 13)."""
+    and the kernel around it), 7 s of a cold compile (bench/speed-log.md, 13)."""
     (cands, tstart, vstart, boxes, tiles, status, hkey, htie, pos, dirty, heap, gfree, counts,
      off) = _phase_setup(TI, VI, cnt, fixed, since, only, given, shift, nrows, ncols)
     nt = tiles.shape[0]
@@ -570,11 +570,9 @@ def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed,
     args = (z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
             hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, hkey, htie, pos,
             dirty, heap, gfree, counts, off, quick, taken)
-    helpers = min(nth, nt) - 1
-    if nt < 2 or cands.shape[0] < PARALLEL_CANDIDATES:
-        # on this thread: no thread to wake (and none that must first get a core
-        # back when the machine is busy)
-        helpers = 0
+    # other threads only when there is enough to share: otherwise none to wake (and
+    # none that must first get a core back when the machine is busy)
+    helpers = 0 if nt < 2 or cands.shape[0] < PARALLEL_CANDIDATES else min(nth, nt) - 1
     others = [_threads(helpers).submit(_tiles, *args) for _ in range(helpers)] if helpers else []
     try:
         _tiles(*args)

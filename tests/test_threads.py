@@ -126,3 +126,15 @@ def test_a_forked_child_gets_its_own_tile_threads():
         "sys.exit(os.waitstatus_to_exitcode(status))\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
+
+
+def test_pools_of_two_sizes_live_side_by_side():
+    # a caller on another thread may ask for another size while a phase runs on the
+    # first pool: asking must not shut that pool down
+    from heightmesh import cleanup
+
+    one = cleanup._threads(1)
+    two = cleanup._threads(2)
+    assert one is not two and cleanup._threads(1) is one
+    assert one.submit(sum, [1, 2]).result() == 3
+    assert two.submit(max, [1, 2]).result() == 2
