@@ -327,7 +327,7 @@ def _greedy(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx,
 def _tiles(z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
            hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, hkey, htie, pos,
            dirty, heap, gfree, counts, off, quick, taken):
-    """The tiles of :func:`_tile_phase` this thread takes, the next one not yet
+    """The tiles of :func:`_phase` this thread takes, the next one not yet
     taken each time until none is left; each with its own work arrays and
     counters. Runs without the GIL, on as many threads as the phase starts."""
     it = _take(taken)
@@ -547,50 +547,49 @@ def _threads(n: int) -> concurrent.futures.ThreadPoolExecutor:
     return pool
 
 
-def _tile_phase(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, fixed, sx, sy,
-                max_live, hole_mode, hbound, since, only, given, shift, nrows, quick, nth):
+NONE = np.zeros(0, np.uint8)
+NO_VERTICES = np.zeros(0, np.int64)
+
+
+def _phase(hm, bound, since, only, given, shift, max_live=0, hole_mode=REGULAR, quick=False):
     """:func:`_greedy` in each tile (their vertices never meet, so the order they
     run in cannot change the result); a removal reaching out of its tile is
     deferred. The candidates are :func:`_candidates` (``since`` >= 0), else
     ``given``; the tiles are :func:`_tiling`'s for ``shift``. Triangle slots are
     recycled within a tile; the freed ones and the counters are merged in tile
     order afterwards. ``max_live`` (one tile only: --max-triangles) stops once at
-    most that many triangles are left. ``nth`` threads run the tiles, each taking
-    the next one left; a phase of one tile or fewer than PARALLEL_CANDIDATES
-    candidates runs on the calling thread alone. Returns the vertices removed and
-    the deferred ones (live, ascending).
+    most that many triangles are left. As many threads as numba may use run the
+    tiles, each taking the next one left; a phase of one tile or fewer than
+    PARALLEL_CANDIDATES candidates runs on the calling thread alone. Returns the
+    vertices removed and the deferred ones (live, ascending).
 
     The threads are Python's, each running the tiles' kernel without the GIL: a
     numba parallel loop here compiled the whole removal twice more (its loop body
     and the kernel around it), 7 s of a cold compile (bench/speed-log.md, 13)."""
     (cands, tstart, vstart, boxes, tiles, status, hkey, htie, pos, dirty, heap, gfree, counts,
-     off) = _phase_setup(TI, VI, cnt, fixed, since, only, given, shift, nrows, ncols)
+     off) = _phase_setup(hm.TI, hm.VI, hm.cnt, hm.fixed, int(since), only, given, int(shift),
+                         int(hm.nrows), hm.ncols)
     nt = tiles.shape[0]
     taken = np.zeros(1, np.int64)
-    args = (z, zs, ncols, delta, TI, terr, VI, vid, cnt, bound, fixed, sx, sy, max_live,
-            hole_mode, hbound, cands, tstart, vstart, tiles, boxes, status, hkey, htie, pos,
-            dirty, heap, gfree, counts, off, quick, taken)
+    args = (hm.z, hm.zs, hm.ncols, hm.delta, hm.TI, hm.terr, hm.VI, hm.vid, hm.cnt, float(bound),
+            hm.fixed, hm.sx, hm.sy, int(max_live), int(hole_mode), hm.bound, cands, tstart,
+            vstart, tiles, boxes, status, hkey, htie, pos, dirty, heap, gfree, counts, off,
+            bool(quick), taken)
     # other threads only when there is enough to share: otherwise none to wake (and
     # none that must first get a core back when the machine is busy)
-    helpers = 0 if nt < 2 or cands.shape[0] < PARALLEL_CANDIDATES else min(nth, nt) - 1
-    others = [_threads(helpers).submit(_tiles, *args) for _ in range(helpers)] if helpers else []
+    others = []
+    if nt >= 2 and cands.shape[0] >= PARALLEL_CANDIDATES:
+        helpers = min(max(1, numba.get_num_threads()), nt) - 1
+        if helpers:
+            pool = _threads(helpers)
+            others = [pool.submit(_tiles, *args) for _ in range(helpers)]
     try:
         _tiles(*args)
     finally:
         for f in others:
             f.result()
-    return _phase_merge(VI, free, cnt, tiles, vstart, counts, gfree, status)
-
-
-NONE = np.zeros(0, np.uint8)
-NO_VERTICES = np.zeros(0, np.int64)
-
-
-def _phase(hm, bound, since, only, given, shift, max_live=0, hole_mode=REGULAR, quick=False):
-    removed, deferred = _tile_phase(
-        *hm.mesh_args(), float(bound), hm.fixed, hm.sx, hm.sy, int(max_live), int(hole_mode),
-        hm.bound, int(since), only, given, int(shift), int(hm.nrows), bool(quick),
-        max(1, numba.get_num_threads()))
+    removed, deferred = _phase_merge(hm.VI, hm.free, hm.cnt, tiles, vstart, counts, gfree,
+                                     status)
     return int(removed), deferred
 
 
@@ -598,7 +597,7 @@ def decimate(hm, bound: float, since: int = 0, max_live: int = 0, hole_mode: int
              tiled: bool = False, quick: bool = False, only=None) -> int:
     """Bound-keeping vertex removal over the vertices touched since epoch ``since``
     (and marked in ``only``, by vertex, when given): in tiles (in parallel; see
-    :func:`_tile_phase`), or over the whole mesh at once. A removal that waited in
+    :func:`_phase`), or over the whole mesh at once. A removal that waited in
     the tiles (its hole reached out of its tile) is tried in tiles shifted by half
     a tile, and the few still waiting then over the whole mesh at once."""
     only = NONE if only is None else only

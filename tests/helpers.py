@@ -107,6 +107,13 @@ def assert_mesh_ok(mesh: GridMesh, field: HeightField, max_error=None, bound_mas
         raise AssertionError(head + "\n  - " + "\n  - ".join(faults))
 
 
+def two_triangles(rows: int, cols: int) -> GridMesh:
+    """Two triangles over the whole rectangle (CCW in (col, -row)): where the
+    completion starts from when there is no level mesh."""
+    v = np.array([[0, 0], [rows - 1, 0], [rows - 1, cols - 1], [0, cols - 1]], dtype=np.int64)
+    return GridMesh(v, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64))
+
+
 def full_grid_mesh(field: HeightField, diagonal: str = "main") -> GridMesh:
     """The full-resolution triangulation: 2 triangles per valid cell.
 

@@ -286,7 +286,7 @@ def _interrupt_while_boxing(*a, **k):
     try:
         raise KeyboardInterrupt
     except KeyboardInterrupt as ki:
-        raise SystemError("<function _tile_phase> returned a result with an exception set") from ki
+        raise SystemError("<function _phase_setup> returned a result with an exception set") from ki
 
 
 @pytest.mark.parametrize("batch", [False, True])

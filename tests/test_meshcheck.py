@@ -15,7 +15,7 @@ from heightmesh.meshcheck import (
 from heightmesh.evaluation import evaluate
 from heightmesh.heightfield import HeightField
 from heightmesh.gridmesh import GridMesh
-from helpers import assert_mesh_ok, delaunay_mesh, full_grid_mesh
+from helpers import assert_mesh_ok, delaunay_mesh, full_grid_mesh, two_triangles
 
 
 def kinds(faults):
@@ -41,10 +41,6 @@ def flat_field(rows=6, cols=7, value=0.0):
     return HeightField.from_array(np.full((rows, cols), value))
 
 
-def rect_mesh(rows, cols):
-    """Two triangles over the whole rectangle (CCW in (col, -row))."""
-    v = np.array([[0, 0], [rows - 1, 0], [rows - 1, cols - 1], [0, cols - 1]], dtype=np.int64)
-    return GridMesh(v, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64))
 
 
 # ---------------------------------------------------------------- clean meshes
@@ -105,7 +101,7 @@ def test_random_corruption_is_found(rows, cols, seed, how):
 
 def test_bad_vertex_array():
     field = flat_field()
-    m = rect_mesh(6, 7)
+    m = two_triangles(6, 7)
     assert kinds(check_mesh(GridMesh(m.vertices + 0.5, m.faces), field)) == {"bad vertex array"}
     assert kinds(check_mesh(GridMesh(np.zeros((4, 3), np.int64), m.faces), field)) == {"bad vertex array"}
     # float vertices holding integers are accepted
@@ -114,13 +110,13 @@ def test_bad_vertex_array():
 
 def test_bad_face_array():
     field = flat_field()
-    m = rect_mesh(6, 7)
+    m = two_triangles(6, 7)
     assert kinds(check_mesh(GridMesh(m.vertices, m.faces[:, :2]), field)) == {"bad face array"}
 
 
 def test_vertices_off_the_grid():
     field = flat_field()
-    m = rect_mesh(6, 7)
+    m = two_triangles(6, 7)
     v = m.vertices.copy()
     v[2] = [6, 6]  # row 6 does not exist
     faults = check_mesh(GridMesh(v, m.faces), field)
@@ -132,7 +128,7 @@ def test_vertices_on_invalid_samples():
     z = np.zeros((6, 7))
     z[5, 6] = np.nan
     field = HeightField.from_array(z)
-    faults = check_mesh(rect_mesh(6, 7), field)
+    faults = check_mesh(two_triangles(6, 7), field)
     assert "vertices on invalid samples" in kinds(faults)
     assert "(5, 6)" in next(f for f in faults if f.startswith("vertices on invalid"))
 
@@ -142,12 +138,12 @@ def test_non_finite_vertex_heights():
     z[0, 0] = np.inf
     # a field whose mask claims the sample is valid (bypassing from_array)
     field = HeightField(z=z, valid=np.ones_like(z, bool))
-    assert "non-finite vertex heights" in kinds(check_mesh(rect_mesh(6, 7), field))
+    assert "non-finite vertex heights" in kinds(check_mesh(two_triangles(6, 7), field))
 
 
 def test_face_indices_out_of_range():
     field = flat_field()
-    m = rect_mesh(6, 7)
+    m = two_triangles(6, 7)
     f = m.faces.copy()
     f[1, 2] = 4
     faults = check_mesh(GridMesh(m.vertices, f), field)
@@ -211,8 +207,8 @@ def test_unreferenced_vertices():
     v = np.vstack([m.vertices, [[2, 3]]])  # also a duplicate position
     faults = check_mesh(GridMesh(v, m.faces), field)
     assert {"unreferenced vertices", "duplicate vertices"} <= kinds(faults)
-    v = np.vstack([rect_mesh(6, 7).vertices, [[2, 3]]])  # not a duplicate
-    faults = check_mesh(GridMesh(v, rect_mesh(6, 7).faces), field)
+    v = np.vstack([two_triangles(6, 7).vertices, [[2, 3]]])  # not a duplicate
+    faults = check_mesh(GridMesh(v, two_triangles(6, 7).faces), field)
     assert kinds(faults) == {"unreferenced vertices"}
     assert "vertices 4" in faults[0]
 
@@ -260,7 +256,7 @@ def test_triangle_over_a_nodata_hole():
     z = np.zeros((10, 10))
     z[4, 4] = np.nan  # not a vertex; inside the big triangles
     field = HeightField.from_array(z)
-    faults = check_mesh(rect_mesh(10, 10), field)
+    faults = check_mesh(two_triangles(10, 10), field)
     k = kinds(faults)
     assert "triangles cover invalid cells" in k and "area mismatch" in k
     msg = next(x for x in faults if x.startswith("triangles cover"))
@@ -290,7 +286,7 @@ def test_triangle_clipping_an_invalid_cell_away_from_its_centre():
 def test_max_error_exceeded():
     R, C = np.mgrid[0:9, 0:9]
     field = HeightField.from_array((R * C).astype(float))
-    mesh = rect_mesh(9, 9)
+    mesh = two_triangles(9, 9)
     faults = check_mesh(mesh, field, max_error=15.9)
     assert kinds(faults) == {"max error exceeded"}
     assert "16" in faults[0] and "(4, 4)" in faults[0]

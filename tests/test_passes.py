@@ -18,14 +18,9 @@ from heightmesh.split import split_round
 from heightmesh.swap import lower_error_swaps, swap
 from heightmesh.heightfield import HeightField
 from heightmesh.gridmesh import GridMesh
-from helpers import assert_mesh_ok, full_grid_mesh
+from helpers import assert_mesh_ok, full_grid_mesh, two_triangles
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data" / "samples"
-
-
-def two_triangles(rows, cols):
-    v = np.array([[0, 0], [rows - 1, 0], [rows - 1, cols - 1], [0, cols - 1]])
-    return GridMesh(v, np.array([[0, 1, 2], [0, 2, 3]]))
 
 
 def refiner_for(z, mesh=None):

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from heightmesh.gridmesh import GridMesh
 from heightmesh.readers import read
-from helpers import assert_mesh_ok
+from helpers import assert_mesh_ok, two_triangles
 
 SAMPLE = Path(__file__).resolve().parent.parent / "data" / "samples" / "fbm_257.tif"
 
@@ -71,9 +71,7 @@ def test_tiles_on_two_threads_make_the_one_thread_mesh(monkeypatch):
         pytest.skip("one core")
     field = read(str(SAMPLE))
     two = HalfEdgeMesh(field.z)
-    rows, cols = field.z.shape
-    two.load(GridMesh(np.array([[0, 0], [rows - 1, 0], [rows - 1, cols - 1], [0, cols - 1]]),
-                      np.array([[0, 1, 2], [0, 2, 3]])))
+    two.load(two_triangles(*field.z.shape))
     complete(two, 1.0)
     one = copy.deepcopy(two)
     names = []

@@ -16,7 +16,7 @@ import pytest
 from pyproj import CRS
 
 import tileset_site as S
-from helpers import assert_mesh_ok, gltf_validator_missing, run_gltf_validator
+from helpers import assert_mesh_ok, gltf_validator_missing, run_gltf_validator, two_triangles
 from heightmesh.evaluation import sample_errors
 from heightmesh.gridmesh import GridMesh
 from heightmesh.tileset import assemble, box_corners, record_from_glb, skirt_shortfalls
@@ -207,9 +207,7 @@ def test_skirts_deeper_than_the_children_need_are_rebuilt(tmp_path):
     def poor_leaves(field, bound):
         if bound > 1.0:
             return default_mesher(field, bound)
-        rows, cols = field.shape
-        v = np.array([[0, 0], [rows - 1, 0], [rows - 1, cols - 1], [0, cols - 1]])
-        return GridMesh(v, np.array([[0, 1, 2], [0, 2, 3]]))
+        return two_triangles(*field.shape)
 
     f = S.field(129, lake=False)
     ts, recs, pl, _ = S.build(tmp_path, f, tile_size=64, mesher=poor_leaves)
