@@ -7,10 +7,6 @@ bound, for ``--max-triangles`` (docs/method.md, "Clean-up").
 """
 from __future__ import annotations
 
-import concurrent.futures
-import os
-import threading
-
 import numba
 import numpy as np
 from llvmlite import ir
@@ -18,6 +14,7 @@ from numba import njit
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 from .jit import helper, kernel
+from .threads import thread_pool
 
 from .geometry import orient
 from .halfedge import (
@@ -529,24 +526,6 @@ def _phase_merge(VI, free, cnt, tiles, vstart, counts, gfree, status):
     return removed, deferred
 
 
-_pools: dict[tuple[int, int], concurrent.futures.ThreadPoolExecutor] = {}
-_pools_lock = threading.Lock()
-
-
-def _threads(n: int) -> concurrent.futures.ThreadPoolExecutor:
-    """A pool of ``n`` (> 0) threads for the tiles' kernel, kept for the process: one
-    per thread count (callers on several threads may ask for different counts, and
-    none may shut down a pool another is using), made again in a forked child
-    (which has the pool's object but not its threads)."""
-    key = (n, os.getpid())
-    with _pools_lock:
-        pool = _pools.get(key)
-        if pool is None:
-            pool = _pools[key] = concurrent.futures.ThreadPoolExecutor(
-                max_workers=n, thread_name_prefix="heightmesh-tiles")
-    return pool
-
-
 NONE = np.zeros(0, np.uint8)
 NO_VERTICES = np.zeros(0, np.int64)
 
@@ -581,7 +560,7 @@ def _phase(hm, bound, since, only, given, shift, max_live=0, hole_mode=REGULAR, 
     if nt >= 2 and cands.shape[0] >= PARALLEL_CANDIDATES:
         helpers = min(max(1, numba.get_num_threads()), nt) - 1
         if helpers:
-            pool = _threads(helpers)
+            pool = thread_pool(helpers, "tiles")
             others = [pool.submit(_tiles, *args) for _ in range(helpers)]
     try:
         _tiles(*args)

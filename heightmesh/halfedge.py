@@ -705,7 +705,7 @@ def _exact_error(z, ncols, TI, VI, t):
                       VI[c, VC])[0]
 
 
-@kernel
+@kernel(nogil=True)
 def _level_stats(z, ncols, TI, VI, cnt, key, sse, scnt, emax, terr, near, every):
     """(samples, sum of squares, largest error) of the live mesh: :func:`_level_sse`,
     then the evaluator's scan of the triangles that can hold the largest error: every
@@ -790,6 +790,47 @@ def _rescan(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound):
     for t in range(cnt[NT]):
         if TI[t, TA] >= 0:
             set_error(z, zs, ncols, delta, TI, terr, VI, t, bound)
+
+
+class FiguresSnapshot:
+    """A mesh's arrays as :meth:`HalfEdgeMesh.error_stats` reads them (the triangle
+    and vertex rows in use, the counters, the cached errors)."""
+
+    def __init__(self, z, ncols, delta, TI, VI, cnt, terr, region):
+        self.z, self.ncols, self.delta = z, ncols, delta
+        self.TI, self.VI, self.cnt, self.terr = TI, VI, cnt, terr
+        self.region = region  # the cached errors count part of the samples only
+
+    def figures(self, memo: dict | None = None) -> dict:
+        """:meth:`HalfEdgeMesh.error_stats`'s figures; ``memo`` as there (on one
+        thread at a time: the calls that share it run in order)."""
+        if self.region:
+            # with a region the cached errors count part of the samples: scan it all
+            memo = {}
+        cap = len(self.TI)
+        if memo is None:
+            memo = {}
+        if memo.get("cap", 0) < cap:
+            key = np.full((cap, 3), -1, np.int32)
+            sse = np.zeros(cap)
+            scnt = np.zeros(cap, np.int32)
+            emax = np.full(cap, -1.0)
+            if memo:
+                old = memo["cap"]
+                key[:old] = memo["key"]
+                sse[:old] = memo["sse"]
+                scnt[:old] = memo["scnt"]
+                emax[:old] = memo["emax"]
+            memo.update(cap=cap, key=key, sse=sse, scnt=scnt, emax=emax)
+        # each cached triangle error is within delta of the evaluator's, so only
+        # triangles near the largest can hold the largest (with a region the cached
+        # errors count part of the samples: all of them are scanned)
+        n, ss, best = _level_stats(self.z, self.ncols, self.TI, self.VI, self.cnt, memo["key"],
+                                   memo["sse"], memo["scnt"], memo["emax"], self.terr,
+                                   2.0 * self.delta, self.region)
+        return {"vertices": int(self.cnt[NVLIVE]), "triangles": int(self.cnt[NLIVE]),
+                "max_error": float(best) if n else 0.0,
+                "rms_error": float(np.sqrt(ss / n)) if n else 0.0}
 
 
 class HalfEdgeMesh:
@@ -886,34 +927,17 @@ class HalfEdgeMesh:
         calls) holds each triangle's sum of squares, so a call scans only the
         triangles made since the last (the levels' reports cost that, not a pass
         over the whole mesh each). The maximum is the evaluator's, exactly."""
-        if self.zs is not self.z:
-            # with a region the cached errors count part of the samples: scan it all
-            memo = {}
-        cap = len(self.TI)
-        if memo is None:
-            memo = {}
-        if memo.get("cap", 0) < cap:
-            key = np.full((cap, 3), -1, np.int32)
-            sse = np.zeros(cap)
-            scnt = np.zeros(cap, np.int32)
-            emax = np.full(cap, -1.0)
-            if memo:
-                old = memo["cap"]
-                key[:old] = memo["key"]
-                sse[:old] = memo["sse"]
-                scnt[:old] = memo["scnt"]
-                emax[:old] = memo["emax"]
-            memo.update(cap=cap, key=key, sse=sse, scnt=scnt, emax=emax)
-        # each cached triangle error is within delta of the evaluator's, so only
-        # triangles near the largest can hold the largest (with a region the cached
-        # errors count part of the samples: all of them are scanned)
-        n, ss, best = _level_stats(self.z, self.ncols, self.TI, self.VI, self.cnt, memo["key"],
-                                   memo["sse"], memo["scnt"], memo["emax"], self.terr,
-                                   2.0 * self.delta,
-                                   self.zs is not self.z)
-        return {"vertices": self.vertices, "triangles": self.triangles,
-                "max_error": float(best) if n else 0.0,
-                "rms_error": float(np.sqrt(ss / n)) if n else 0.0}
+        return self.figures_snapshot(copy=False).figures(memo)
+
+    def figures_snapshot(self, copy: bool = True) -> "FiguresSnapshot":
+        """What :meth:`error_stats` reads, copied (``copy``) so that the figures can
+        be worked out on another thread while this mesh is edited on."""
+        nt = int(self.cnt[NT])
+        nv = int(self.cnt[NV])
+        take = np.copy if copy else (lambda a: a)
+        return FiguresSnapshot(self.z, self.ncols, self.delta, take(self.TI[:nt]),
+                               take(self.VI[:nv]), self.cnt.copy(), take(self.terr[:nt]),
+                               self.zs is not self.z)
 
     def max_error(self) -> float:
         """The largest cached triangle error (exact against ``bound``: see the class)."""

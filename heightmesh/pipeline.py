@@ -214,36 +214,59 @@ def _resolve(opts: MeshOptions, prep: Analysed) -> MeshOptions:
 
 
 class _LevelLog:
-    """The report's ``levels``: one entry per stage, and the level meshes when kept."""
+    """The report's ``levels``: one entry per stage, and the level meshes when kept.
+
+    A stage's error figures need a pass over the triangles made since the last
+    stage. With two or more threads they are worked out on a thread of their own
+    (the kernel runs without the GIL) from a copy of the mesh's arrays, while the
+    next level is meshed on the calling thread, which has the only core the
+    levels use; :meth:`settle` waits for them. The figures are the same either way.
+    """
 
     def __init__(self, hm, field: HeightField, keep_meshes: bool):
+        import numba
+
         self.hm = hm
         self.field = field
         self.keep_meshes = keep_meshes
         self.entries: list[dict[str, Any]] = []
         self.meshes: list[tuple[int, str, GridMesh]] = []
         self.memo: dict = {}  # per-triangle sums of squares, between levels
+        self.aside = numba.get_num_threads() >= 2
+        self.pending: list[tuple[dict[str, Any], Any]] = []
 
     def __call__(self, level: int, stage: str, t_start: float, final: bool = False) -> None:
         # one pass over the half-edge arrays, no export (a level report was a full
         # export and evaluation; ``field`` is the heights ``hm`` was built on); the
         # last stage's figures come from the final evaluation (see settle)
-        if final:
-            self.memo = {}  # the per-triangle sums are not needed any more
-            ev = {"vertices": self.hm.vertices, "triangles": self.hm.triangles,
-                  "max_error": None, "rms_error": None}
+        entry = {"level": int(level), "stage": stage, "vertices": self.hm.vertices,
+                 "triangles": self.hm.triangles, "max_error": None, "rms_error": None}
+        if not final:
+            if self.aside:
+                from .threads import thread_pool
+
+                snap = self.hm.figures_snapshot()
+                self.pending.append(
+                    (entry, thread_pool(1, "figures").submit(snap.figures, self.memo)))
+            else:
+                ev = self.hm.error_stats(self.memo)
+                entry["max_error"] = ev["max_error"]
+                entry["rms_error"] = ev["rms_error"]
         else:
-            ev = self.hm.error_stats(self.memo)
-        self.entries.append({
-            "level": int(level), "stage": stage, "vertices": ev["vertices"],
-            "triangles": ev["triangles"], "max_error": ev["max_error"],
-            "rms_error": ev["rms_error"],
-            "seconds": round(float(time.perf_counter() - t_start), 6)})
+            self.memo = {}  # the per-triangle sums are not needed any more
+        entry["seconds"] = round(float(time.perf_counter() - t_start), 6)
+        self.entries.append(entry)
         if self.keep_meshes:
             self.meshes.append((int(level), stage, self.hm.export()))
 
     def settle(self, summary: dict) -> None:
-        """The last stage is the final mesh: its figures are the final evaluation's."""
+        """The figures worked out aside are waited for; the last stage is the final
+        mesh: its figures are the final evaluation's."""
+        for e, job in self.pending:
+            ev = job.result()
+            e["max_error"] = ev["max_error"]
+            e["rms_error"] = ev["rms_error"]
+        self.pending = []
         for e in self.entries:
             if e["max_error"] is None:
                 e["max_error"] = summary["max_error"]

@@ -129,10 +129,64 @@ def test_a_forked_child_gets_its_own_tile_threads():
 def test_pools_of_two_sizes_live_side_by_side():
     # a caller on another thread may ask for another size while a phase runs on the
     # first pool: asking must not shut that pool down
-    from heightmesh import cleanup
+    from heightmesh.threads import thread_pool
 
-    one = cleanup._threads(1)
-    two = cleanup._threads(2)
-    assert one is not two and cleanup._threads(1) is one
+    one = thread_pool(1, "tiles")
+    two = thread_pool(2, "tiles")
+    assert one is not two and thread_pool(1, "tiles") is one
+    assert thread_pool(1, "figures") is not one
     assert one.submit(sum, [1, 2]).result() == 3
     assert two.submit(max, [1, 2]).result() == 2
+
+
+def test_level_figures_worked_out_aside_are_the_evaluators(monkeypatch):
+    # with two threads each level's figures are worked out on a thread of their own
+    # from a copy of the mesh's arrays, while the next level is meshed: they must
+    # be the figures of the mesh as it was at that level, as on one thread
+    import threading
+
+    import numba
+    import pytest
+    from heightmesh import halfedge
+    from heightmesh.evaluation import sample_errors, summarize
+    from heightmesh.pipeline import MeshOptions, mesh
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one core")
+    field = read(str(SAMPLE))
+    names = []
+    figures = halfedge.FiguresSnapshot.figures
+
+    def recording(self, memo=None):
+        names.append(threading.current_thread().name)
+        return figures(self, memo)
+
+    monkeypatch.setattr(halfedge.FiguresSnapshot, "figures", recording)
+    threads = numba.get_num_threads()
+    runs = {}
+    try:
+        for n in (2, 1):
+            numba.set_num_threads(n)
+            names.clear()
+            runs[n] = mesh(field, MeshOptions(max_error=1.0), keep_levels=True)
+            runs[n, "names"] = list(names)
+    finally:
+        numba.set_num_threads(threads)
+    two, one = runs[2], runs[1]
+    assert runs[2, "names"] and all(n.startswith("heightmesh-figures")
+                                    for n in runs[2, "names"])
+    assert not any(n.startswith("heightmesh-figures") for n in runs[1, "names"])
+    strip = lambda levels: [{k: v for k, v in e.items() if k != "seconds"} for e in levels]
+    assert strip(two.levels) == strip(one.levels)
+    assert np.array_equal(two.mesh.faces, one.mesh.faces)
+    # each refined level's figures are the evaluator's on that level's mesh
+    levels = [e for e in two.levels if e["stage"] != "complete"]
+    assert len(levels) == len(two.level_meshes) - 1 and len(levels) >= 3
+    for e, (level, stage, gm) in zip(levels, two.level_meshes):
+        assert (e["level"], e["stage"]) == (level, stage)
+        assert (e["vertices"], e["triangles"]) == (gm.n_vertices, gm.n_triangles)
+        # (the levels are meshed on heights centred on zero: the last bits differ)
+        s = summarize(sample_errors(gm, two.field))
+        assert e["max_error"] == pytest.approx(s["max_error"], rel=1e-12)
+        assert e["rms_error"] == pytest.approx(s["rms_error"], rel=1e-9)
+    assert_mesh_ok(two.mesh, field, max_error=1.0)
