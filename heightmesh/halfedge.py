@@ -915,6 +915,11 @@ class HalfEdgeMesh:
     def vertices(self) -> int:
         return int(self.cnt[NVLIVE])
 
+    @property
+    def slots(self) -> int:
+        """Triangle slots in use, live or free (what a pass over the triangles walks)."""
+        return int(self.cnt[NT])
+
     def live(self) -> np.ndarray:
         """Indices of the live triangles."""
         nt = int(self.cnt[NT])

@@ -213,14 +213,21 @@ def _resolve(opts: MeshOptions, prep: Analysed) -> MeshOptions:
     return used
 
 
+ASIDE_TRIANGLES = (8192, 1 << 19)  # meshes whose level figures are worked out aside
+
+
 class _LevelLog:
     """The report's ``levels``: one entry per stage, and the level meshes when kept.
 
     A stage's error figures need a pass over the triangles made since the last
-    stage. With two or more threads they are worked out on a thread of their own
-    (the kernel runs without the GIL) from a copy of the mesh's arrays, while the
-    next level is meshed on the calling thread, which has the only core the
-    levels use; :meth:`settle` waits for them. The figures are the same either way.
+    stage. With two or more threads, and a mesh of ASIDE_TRIANGLES (triangle
+    slots in use), they are worked out on a thread of their own (the kernel runs
+    without the GIL) from a copy of the mesh's arrays, while the next level is
+    meshed on the calling thread, which has the only core the levels use;
+    :meth:`settle` waits for them. The figures are the same either way. A smaller
+    mesh's figures cost less than handing them over; a larger one's copy would
+    add to the run's peak memory (fBm 4097²: 1.34 → 1.64 GiB, its copies waiting
+    into the completion).
     """
 
     def __init__(self, hm, field: HeightField, keep_meshes: bool):
@@ -242,13 +249,14 @@ class _LevelLog:
         entry = {"level": int(level), "stage": stage, "vertices": self.hm.vertices,
                  "triangles": self.hm.triangles, "max_error": None, "rms_error": None}
         if not final:
-            if self.aside:
+            if self.aside and ASIDE_TRIANGLES[0] <= self.hm.slots <= ASIDE_TRIANGLES[1]:
                 from .threads import thread_pool
 
                 snap = self.hm.figures_snapshot()
                 self.pending.append(
                     (entry, thread_pool(1, "figures").submit(snap.figures, self.memo)))
             else:
+                self._wait()  # (the sums are kept in order: the last stage's first)
                 ev = self.hm.error_stats(self.memo)
                 entry["max_error"] = ev["max_error"]
                 entry["rms_error"] = ev["rms_error"]
@@ -259,14 +267,17 @@ class _LevelLog:
         if self.keep_meshes:
             self.meshes.append((int(level), stage, self.hm.export()))
 
-    def settle(self, summary: dict) -> None:
-        """The figures worked out aside are waited for; the last stage is the final
-        mesh: its figures are the final evaluation's."""
+    def _wait(self) -> None:
         for e, job in self.pending:
             ev = job.result()
             e["max_error"] = ev["max_error"]
             e["rms_error"] = ev["rms_error"]
         self.pending = []
+
+    def settle(self, summary: dict) -> None:
+        """The figures worked out aside are waited for; the last stage is the final
+        mesh: its figures are the final evaluation's."""
+        self._wait()
         for e in self.entries:
             if e["max_error"] is None:
                 e["max_error"] = summary["max_error"]

@@ -140,14 +140,16 @@ def test_pools_of_two_sizes_live_side_by_side():
 
 
 def test_level_figures_worked_out_aside_are_the_evaluators(monkeypatch):
-    # with two threads each level's figures are worked out on a thread of their own
-    # from a copy of the mesh's arrays, while the next level is meshed: they must
-    # be the figures of the mesh as it was at that level, as on one thread
+    # with two threads a level's figures are worked out on a thread of their own from
+    # a copy of the mesh's arrays while the next level is meshed (for meshes of
+    # pipeline.ASIDE_TRIANGLES); they must be the figures of the mesh as it was at
+    # that level, as on one thread, also when a level worked out on the calling
+    # thread follows levels worked out aside (the sums are kept level to level)
     import threading
 
     import numba
     import pytest
-    from heightmesh import halfedge
+    from heightmesh import halfedge, pipeline
     from heightmesh.evaluation import sample_errors, summarize
     from heightmesh.pipeline import MeshOptions, mesh
 
@@ -158,27 +160,32 @@ def test_level_figures_worked_out_aside_are_the_evaluators(monkeypatch):
     figures = halfedge.FiguresSnapshot.figures
 
     def recording(self, memo=None):
-        names.append(threading.current_thread().name)
+        names.append(threading.current_thread().name.startswith("heightmesh-figures"))
         return figures(self, memo)
 
     monkeypatch.setattr(halfedge.FiguresSnapshot, "figures", recording)
     threads = numba.get_num_threads()
     runs = {}
     try:
-        for n in (2, 1):
+        for case, n, aside in (("default", 2, pipeline.ASIDE_TRIANGLES),
+                               ("aside, then not", 2, (0, 20000)), ("one thread", 1, (0, 0))):
             numba.set_num_threads(n)
+            monkeypatch.setattr(pipeline, "ASIDE_TRIANGLES", aside)
             names.clear()
-            runs[n] = mesh(field, MeshOptions(max_error=1.0), keep_levels=True)
-            runs[n, "names"] = list(names)
+            runs[case] = mesh(field, MeshOptions(max_error=1.0), keep_levels=True)
+            runs[case, "aside"] = list(names)
     finally:
         numba.set_num_threads(threads)
-    two, one = runs[2], runs[1]
-    assert runs[2, "names"] and all(n.startswith("heightmesh-figures")
-                                    for n in runs[2, "names"])
-    assert not any(n.startswith("heightmesh-figures") for n in runs[1, "names"])
+    # fbm_257's levels have 284 to 77,290 triangles: some levels on each side of a limit
+    assert True in runs["default", "aside"] and False in runs["default", "aside"]
+    mixed = runs["aside, then not", "aside"]
+    assert mixed.index(False, mixed.index(True)) > mixed.index(True)
+    assert not any(runs["one thread", "aside"])
     strip = lambda levels: [{k: v for k, v in e.items() if k != "seconds"} for e in levels]
-    assert strip(two.levels) == strip(one.levels)
-    assert np.array_equal(two.mesh.faces, one.mesh.faces)
+    two = runs["default"]
+    for case in ("aside, then not", "one thread"):
+        assert strip(runs[case].levels) == strip(two.levels), case
+        assert np.array_equal(runs[case].mesh.faces, two.mesh.faces)
     # each refined level's figures are the evaluator's on that level's mesh
     levels = [e for e in two.levels if e["stage"] != "complete"]
     assert len(levels) == len(two.level_meshes) - 1 and len(levels) >= 3
