@@ -220,14 +220,14 @@ class _LevelLog:
     """The report's ``levels``: one entry per stage, and the level meshes when kept.
 
     A stage's error figures need a pass over the triangles made since the last
-    stage. With two or more threads, and a mesh of ASIDE_TRIANGLES (triangle
-    slots in use), they are worked out on a thread of their own (the kernel runs
-    without the GIL) from a copy of the mesh's arrays, while the next level is
-    meshed on the calling thread, which has the only core the levels use;
-    :meth:`settle` waits for them. The figures are the same either way. A smaller
-    mesh's figures cost less than handing them over; a larger one's copy would
-    add to the run's peak memory (fBm 4097²: 1.34 → 1.64 GiB, its copies waiting
-    into the completion).
+    stage. With two or more threads, on a mesh of ASIDE_TRIANGLES[0] to
+    ASIDE_TRIANGLES[1] triangle slots, they are worked out on a thread of their
+    own (the kernel runs without the GIL) from a copy of the mesh's arrays, while
+    the next level is meshed on the calling thread, which has the only core the
+    levels use; :meth:`settle` waits for them. The figures are the same either
+    way. A smaller mesh's figures cost less than handing them over; a larger
+    one's copy would add to the run's peak memory (fBm 4097²: 1.34 → 1.64 GiB, its
+    copies waiting into the completion).
     """
 
     def __init__(self, hm, field: HeightField, keep_meshes: bool):
@@ -256,7 +256,7 @@ class _LevelLog:
                 self.pending.append(
                     (entry, thread_pool(1, "figures").submit(snap.figures, self.memo)))
             else:
-                self._wait()  # (the sums are kept in order: the last stage's first)
+                self._wait()  # the sums run level to level: those aside come first
                 ev = self.hm.error_stats(self.memo)
                 entry["max_error"] = ev["max_error"]
                 entry["rms_error"] = ev["rms_error"]
