@@ -794,12 +794,15 @@ def _rescan(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound):
 
 class FiguresSnapshot:
     """A mesh's arrays as :meth:`HalfEdgeMesh.error_stats` reads them (the triangle
-    and vertex rows in use, the counters, the cached errors)."""
+    and vertex rows in use, the counters, the cached errors), and the mesh's room
+    for triangles (``cap``: what the sums kept between calls are sized by, so that
+    they grow with the mesh's arrays, not at every call)."""
 
-    def __init__(self, z, ncols, delta, TI, VI, cnt, terr, region):
+    def __init__(self, z, ncols, delta, TI, VI, cnt, terr, region, cap):
         self.z, self.ncols, self.delta = z, ncols, delta
         self.TI, self.VI, self.cnt, self.terr = TI, VI, cnt, terr
         self.region = region  # the cached errors count part of the samples only
+        self.cap = cap
 
     def figures(self, memo: dict | None = None) -> dict:
         """:meth:`HalfEdgeMesh.error_stats`'s figures; ``memo`` as there (on one
@@ -807,7 +810,7 @@ class FiguresSnapshot:
         if self.region:
             # with a region the cached errors count part of the samples: scan it all
             memo = {}
-        cap = len(self.TI)
+        cap = self.cap
         if memo is None:
             memo = {}
         if memo.get("cap", 0) < cap:
@@ -942,7 +945,7 @@ class HalfEdgeMesh:
         take = np.copy if copy else (lambda a: a)
         return FiguresSnapshot(self.z, self.ncols, self.delta, take(self.TI[:nt]),
                                take(self.VI[:nv]), self.cnt.copy(), take(self.terr[:nt]),
-                               self.zs is not self.z)
+                               self.zs is not self.z, len(self.TI))
 
     def max_error(self) -> float:
         """The largest cached triangle error (exact against ``bound``: see the class)."""
