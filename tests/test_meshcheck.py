@@ -41,8 +41,6 @@ def flat_field(rows=6, cols=7, value=0.0):
     return HeightField.from_array(np.full((rows, cols), value))
 
 
-
-
 # ---------------------------------------------------------------- clean meshes
 
 @pytest.mark.parametrize("diag", ["main", "anti"])
