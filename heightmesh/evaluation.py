@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from .jit import helper, kernel
 
@@ -241,13 +242,20 @@ def _tri_max_errors(z, verts, faces):
 @kernel
 def _rasterise(z, verts, faces, interp, covered):
     """Fill interp/covered for every sample covered by a non-degenerate face."""
-    vz = np.empty(verts.shape[0], dtype=np.float64)
-    for i in range(verts.shape[0]):
-        vz[i] = _zat(z, verts[i, 0], verts[i, 1])
-    rasterise_window(verts[:, 0], verts[:, 1], vz, faces, 0, 0, interp, covered)
+    rasterise_window(verts[:, 0], verts[:, 1], _vertex_heights(z, verts), faces, 0, 0, interp,
+                     covered)
 
 
 @kernel
+def _vertex_heights(z, verts):
+    """Each vertex's height (NaN off the grid)."""
+    vz = np.empty(verts.shape[0], dtype=np.float64)
+    for i in range(verts.shape[0]):
+        vz[i] = _zat(z, verts[i, 0], verts[i, 1])
+    return vz
+
+
+@kernel(nogil=True)
 def rasterise_window(vr, vc, vz, faces, wr0, wc0, interp, covered):
     """Interpolate every non-degenerate face over the samples of one window (its
     origin (wr0, wc0), its shape interp's), with the canonical rule above; vertex
@@ -497,13 +505,32 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
 # public API
 # --------------------------------------------------------------------------
 
+PARALLEL_FACES = 16384  # meshes measured in two row bands at once (fewer: one pass)
+
+
 def sample_errors(mesh, field) -> ErrorMap:
-    """Rasterise every triangle of ``mesh`` over the grid and interpolate."""
+    """Rasterise every triangle of ``mesh`` over the grid and interpolate (a large
+    mesh in two row bands at once when numba may use two threads or more)."""
     z, valid = _field_arrays(field)
     verts, faces = _mesh_arrays(mesh)
     interp = np.full(z.shape, np.nan, dtype=np.float64)
     covered = np.zeros(z.shape, dtype=np.bool_)
-    if len(faces):
+    if len(faces) >= PARALLEL_FACES and z.shape[0] >= 2 and numba.get_num_threads() >= 2:
+        # two row bands, one on another thread: a sample's value does not depend
+        # on the band it is worked out in (the rule above is the face's own)
+        from .threads import thread_pool
+
+        vz = _vertex_heights(z, verts)
+        vr = np.ascontiguousarray(verts[:, 0])
+        vc = np.ascontiguousarray(verts[:, 1])
+        h = z.shape[0] // 2
+        lower = thread_pool(1, "evaluation").submit(rasterise_window, vr, vc, vz, faces, h, 0,
+                                                    interp[h:], covered[h:])
+        try:
+            rasterise_window(vr, vc, vz, faces, 0, 0, interp[:h], covered[:h])
+        finally:
+            lower.result()
+    elif len(faces):
         _rasterise(z, verts, faces, interp, covered)
     return ErrorMap(interp=interp, covered=covered, z=z, valid=valid)
 

@@ -214,6 +214,7 @@ def _resolve(opts: MeshOptions, prep: Analysed) -> MeshOptions:
 
 
 ASIDE_TRIANGLES = (8192, 1 << 19)  # meshes whose level figures are worked out aside
+ASIDE_SAMPLES = 1 << 16  # or a coarser one's, on a grid this large (they read every sample)
 
 
 class _LevelLog:
@@ -221,13 +222,14 @@ class _LevelLog:
 
     A stage's error figures need a pass over the triangles made since the last
     stage. With two or more threads, on a mesh of ASIDE_TRIANGLES[0] to
-    ASIDE_TRIANGLES[1] triangle slots, they are worked out on a thread of their
-    own (the kernel runs without the GIL) from a copy of the mesh's arrays, while
-    the next level is meshed on the calling thread, which has the only core the
-    levels use; :meth:`settle` waits for them. The figures are the same either
-    way. A smaller mesh's figures cost less than handing them over; a larger
-    one's copy would add to the run's peak memory (fBm 4097²: 1.34 → 1.64 GiB, its
-    copies waiting into the completion).
+    ASIDE_TRIANGLES[1] triangle slots, or of fewer on a grid of ASIDE_SAMPLES or
+    more, they are worked out on a thread of their own (the kernel runs without
+    the GIL) from a copy of the mesh's arrays, while the next level is meshed on
+    the calling thread, which has the only core the levels use; :meth:`settle`
+    waits for them. The figures are the same either way. A coarse mesh's figures
+    read every sample of the grid however few its triangles; on a small grid they
+    cost less than handing them over. A larger mesh's copy would add to the run's
+    peak memory (fBm 4097²: 1.34 → 1.64 GiB, its copies waiting into the completion).
     """
 
     def __init__(self, hm, field: HeightField, keep_meshes: bool):
@@ -249,7 +251,8 @@ class _LevelLog:
         entry = {"level": int(level), "stage": stage, "vertices": self.hm.vertices,
                  "triangles": self.hm.triangles, "max_error": None, "rms_error": None}
         if not final:
-            if self.aside and ASIDE_TRIANGLES[0] <= self.hm.slots <= ASIDE_TRIANGLES[1]:
+            if self.aside and self.hm.slots <= ASIDE_TRIANGLES[1] and (
+                    self.hm.slots >= ASIDE_TRIANGLES[0] or self.hm.z.size >= ASIDE_SAMPLES):
                 from .threads import thread_pool
 
                 snap = self.hm.figures_snapshot()

@@ -142,7 +142,7 @@ def test_pools_of_two_sizes_live_side_by_side():
 def test_level_figures_worked_out_aside_are_the_evaluators(monkeypatch):
     # with two threads a level's figures are worked out on a thread of their own from
     # a copy of the mesh's arrays while the next level is meshed (for meshes of
-    # pipeline.ASIDE_TRIANGLES); they must be the figures of the mesh as it was at
+    # pipeline.ASIDE_TRIANGLES, or coarser ones on a grid of ASIDE_SAMPLES); they must be the figures of the mesh as it was at
     # that level, as on one thread, also when a level worked out on the calling
     # thread follows levels worked out aside (the sums are kept level to level)
     import threading
@@ -165,25 +165,32 @@ def test_level_figures_worked_out_aside_are_the_evaluators(monkeypatch):
 
     monkeypatch.setattr(halfedge.FiguresSnapshot, "figures", recording)
     threads = numba.get_num_threads()
+    grid_default = pipeline.ASIDE_SAMPLES
     runs = {}
     try:
-        for case, n, aside in (("default", 2, pipeline.ASIDE_TRIANGLES),
-                               ("aside, then not", 2, (0, 20000)), ("one thread", 1, (0, 0))):
+        never = 1 << 62  # no grid is this large: the slots alone decide
+        for case, n, aside, grid in (
+                ("default", 2, pipeline.ASIDE_TRIANGLES, grid_default),
+                ("by slots", 2, pipeline.ASIDE_TRIANGLES, never),
+                ("aside, then not", 2, (0, 20000), never), ("one thread", 1, (0, 0), never)):
             numba.set_num_threads(n)
             monkeypatch.setattr(pipeline, "ASIDE_TRIANGLES", aside)
+            monkeypatch.setattr(pipeline, "ASIDE_SAMPLES", grid)
             names.clear()
             runs[case] = mesh(field, MeshOptions(max_error=1.0), keep_levels=True)
             runs[case, "aside"] = list(names)
     finally:
         numba.set_num_threads(threads)
-    # fbm_257's levels have 284 to 77,290 triangles: some levels on each side of a limit
-    assert True in runs["default", "aside"] and False in runs["default", "aside"]
+    # fbm_257 has 66,049 samples: every level aside, its coarse ones for the grid; by
+    # the slots alone (its levels have 284 to 77,290 triangles) some on each side
+    assert field.z.size >= grid_default and all(runs["default", "aside"])
+    assert True in runs["by slots", "aside"] and False in runs["by slots", "aside"]
     mixed = runs["aside, then not", "aside"]
     assert mixed.index(False, mixed.index(True)) > mixed.index(True)
     assert not any(runs["one thread", "aside"])
     strip = lambda levels: [{k: v for k, v in e.items() if k != "seconds"} for e in levels]
     two = runs["default"]
-    for case in ("aside, then not", "one thread"):
+    for case in ("by slots", "aside, then not", "one thread"):
         assert strip(runs[case].levels) == strip(two.levels), case
         assert np.array_equal(runs[case].mesh.faces, two.mesh.faces)
     # each refined level's figures are the evaluator's on that level's mesh
@@ -197,3 +204,43 @@ def test_level_figures_worked_out_aside_are_the_evaluators(monkeypatch):
         assert e["max_error"] == pytest.approx(s["max_error"], rel=1e-12)
         assert e["rms_error"] == pytest.approx(s["rms_error"], rel=1e-9)
     assert_mesh_ok(two.mesh, field, max_error=1.0)
+
+
+def test_final_evaluation_in_two_bands_is_the_single_pass(monkeypatch):
+    # with two threads a large mesh is measured in two row bands at once
+    # (evaluation.PARALLEL_FACES); every sample must get the value one pass gives it,
+    # rows on both sides of the split and faces across it included
+    import numba
+    import pytest
+    from heightmesh import evaluation
+    from heightmesh.heightfield import HeightField
+    from heightmesh.pipeline import MeshOptions, mesh
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one core")
+    field = read(str(SAMPLE))
+    gm = mesh(field, MeshOptions(max_error=1.0)).mesh
+    assert_mesh_ok(gm, field, max_error=1.0)
+    assert gm.n_triangles >= evaluation.PARALLEL_FACES
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(2)
+        two = evaluation.sample_errors(gm, field)
+        numba.set_num_threads(1)
+        one = evaluation.sample_errors(gm, field)
+        # a small mesh over an odd number of rows, split too
+        z = np.add.outer(np.arange(7.0) ** 2, np.arange(5.0))
+        small = GridMesh(np.array([[0, 0], [0, 4], [6, 0], [6, 4], [3, 2]]),
+                         np.array([[0, 2, 4], [2, 3, 4], [3, 1, 4], [1, 0, 4]]))
+        flat = HeightField.from_array(z)
+        small_one = evaluation.sample_errors(small, flat)
+        numba.set_num_threads(2)
+        monkeypatch.setattr(evaluation, "PARALLEL_FACES", 1)
+        small_two = evaluation.sample_errors(small, flat)
+    finally:
+        numba.set_num_threads(threads)
+    for a, b in ((two, one), (small_two, small_one)):
+        assert np.array_equal(a.covered, b.covered)
+        assert np.array_equal(a.interp, b.interp, equal_nan=True)
+        assert a.summary() == b.summary()
+    assert one.covered.all() and small_one.covered.all()
