@@ -240,13 +240,6 @@ def _tri_max_errors(z, verts, faces):
 
 
 @kernel
-def _rasterise(z, verts, faces, interp, covered):
-    """Fill interp/covered for every sample covered by a non-degenerate face."""
-    rasterise_window(verts[:, 0], verts[:, 1], _vertex_heights(z, verts), faces, 0, 0, interp,
-                     covered)
-
-
-@kernel
 def _vertex_heights(z, verts):
     """Each vertex's height (NaN off the grid)."""
     vz = np.empty(verts.shape[0], dtype=np.float64)
@@ -515,23 +508,24 @@ def sample_errors(mesh, field) -> ErrorMap:
     verts, faces = _mesh_arrays(mesh)
     interp = np.full(z.shape, np.nan, dtype=np.float64)
     covered = np.zeros(z.shape, dtype=np.bool_)
-    if len(faces) >= PARALLEL_FACES and z.shape[0] >= 2 and numba.get_num_threads() >= 2:
-        # two row bands, one on another thread: a sample's value does not depend
-        # on the band it is worked out in (the rule above is the face's own)
-        from .threads import thread_pool
-
+    if len(faces):
         vz = _vertex_heights(z, verts)
         vr = np.ascontiguousarray(verts[:, 0])
         vc = np.ascontiguousarray(verts[:, 1])
-        h = z.shape[0] // 2
-        lower = thread_pool(1, "evaluation").submit(rasterise_window, vr, vc, vz, faces, h, 0,
-                                                    interp[h:], covered[h:])
-        try:
-            rasterise_window(vr, vc, vz, faces, 0, 0, interp[:h], covered[:h])
-        finally:
-            lower.result()
-    elif len(faces):
-        _rasterise(z, verts, faces, interp, covered)
+        if len(faces) >= PARALLEL_FACES and z.shape[0] >= 2 and numba.get_num_threads() >= 2:
+            # two row bands, one on another thread: a sample's value does not depend
+            # on the band it is worked out in (the rule above is the face's own)
+            from .threads import thread_pool
+
+            h = z.shape[0] // 2
+            lower = thread_pool(1, "evaluation").submit(rasterise_window, vr, vc, vz, faces, h,
+                                                        0, interp[h:], covered[h:])
+            try:
+                rasterise_window(vr, vc, vz, faces, 0, 0, interp[:h], covered[:h])
+            finally:
+                lower.result()
+        else:
+            rasterise_window(vr, vc, vz, faces, 0, 0, interp, covered)
     return ErrorMap(interp=interp, covered=covered, z=z, valid=valid)
 
 

@@ -142,9 +142,10 @@ def test_pools_of_two_sizes_live_side_by_side():
 def test_level_figures_worked_out_aside_are_the_evaluators(monkeypatch):
     # with two threads a level's figures are worked out on a thread of their own from
     # a copy of the mesh's arrays while the next level is meshed (for meshes of
-    # pipeline.ASIDE_TRIANGLES, or coarser ones on a grid of ASIDE_SAMPLES); they must be the figures of the mesh as it was at
-    # that level, as on one thread, also when a level worked out on the calling
-    # thread follows levels worked out aside (the sums are kept level to level)
+    # pipeline.ASIDE_TRIANGLES, or coarser ones on a grid of ASIDE_SAMPLES); they must
+    # be the figures of the mesh as it was at that level, as on one thread, also when
+    # a level worked out on the calling thread follows levels worked out aside (the
+    # sums are kept level to level)
     import threading
 
     import numba
@@ -232,11 +233,11 @@ def test_final_evaluation_in_two_bands_is_the_single_pass(monkeypatch):
         z = np.add.outer(np.arange(7.0) ** 2, np.arange(5.0))
         small = GridMesh(np.array([[0, 0], [0, 4], [6, 0], [6, 4], [3, 2]]),
                          np.array([[0, 2, 4], [2, 3, 4], [3, 1, 4], [1, 0, 4]]))
-        flat = HeightField.from_array(z)
-        small_one = evaluation.sample_errors(small, flat)
+        parabola = HeightField.from_array(z)
+        small_one = evaluation.sample_errors(small, parabola)
         numba.set_num_threads(2)
         monkeypatch.setattr(evaluation, "PARALLEL_FACES", 1)
-        small_two = evaluation.sample_errors(small, flat)
+        small_two = evaluation.sample_errors(small, parabola)
     finally:
         numba.set_num_threads(threads)
     for a, b in ((two, one), (small_two, small_one)):
