@@ -143,13 +143,33 @@ def exact_scan_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     return best, worst
 
 
+@helper(inline="always")
+def _float_span(a, b, lo, hi):
+    """Narrow [lo, hi] to the integer c with a*c + b >= 0, dividing in floats: for
+    a box's small integers the quotient's floor (or ceiling) is exact, since an
+    integer n and a quotient b/a != n differ by at least 1/|a|, far above the
+    rounding of b/a (|a n| < 2^52)."""
+    if a > 0:
+        m = np.int64(np.ceil(-np.float64(b) / np.float64(a)))
+        if m > lo:
+            lo = m
+    elif a < 0:
+        m = np.int64(np.floor(np.float64(b) / np.float64(-a)))
+        if m < hi:
+            hi = m
+    elif b < 0:
+        hi = lo - 1
+    return lo, hi
+
+
 @helper
 def exact_box_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     """:func:`exact_scan_until` for a small triangle, to the bit: the same samples in
-    the same order with the same arithmetic, found by walking the bounding box with
-    integer edge steps instead of dividing for each row's span (a small triangle's
-    scan is mostly set-up). A triangle of twice-area 1 covers its vertices only,
-    whose error is zero: it needs no scan at all."""
+    the same order with the same arithmetic. Each row's span comes from three float
+    divisions (exact here, see :func:`_float_span`) instead of the integer floor
+    divisions of the large scan, or of testing every sample of the bounding box,
+    whose row ends mispredict (a small triangle's scan is mostly set-up). A triangle
+    of twice-area 1 covers its vertices only, whose error is zero: it needs no scan."""
     r0, c0, za, r1, c1, zb, r2, c2, zc, area, sg, rmin, rmax, cmin, cmax = _triangle(
         z, ncols, r0, c0, r1, c1, r2, c2)
     if area <= 1:
@@ -161,21 +181,23 @@ def exact_box_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     best = 0.0
     worst = -1
     for r in range(rmin, rmax + 1):
-        w0 = a0 * cmin + b0
-        w1 = a1 * cmin + b1
-        w2 = a2 * cmin + b2
+        lo, hi = _float_span(a0, b0, cmin, cmax)
+        lo, hi = _float_span(a1, b1, lo, hi)
+        lo, hi = _float_span(a2, b2, lo, hi)
+        w0 = a0 * lo + b0
+        w1 = a1 * lo + b1
+        w2 = a2 * lo + b2
         base = r * ncols
-        for c in range(cmin, cmax + 1):
-            if w0 >= 0 and w1 >= 0 and w2 >= 0:
-                v = zs[base + c]
-                if v == v:
-                    e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r,
-                                    c) - v)
-                    if e > best:
-                        best = e
-                        worst = base + c
-                        if best > stop:
-                            return best, worst
+        for c in range(lo, hi + 1):
+            v = zs[base + c]
+            if v == v:
+                e = abs(_interp(za, zb, zc, r0, c0, r1, c1, r2, c2, w0, w1, w2, area, r,
+                                c) - v)
+                if e > best:
+                    best = e
+                    worst = base + c
+                    if best > stop:
+                        return best, worst
             w0 += a0
             w1 += a1
             w2 += a2

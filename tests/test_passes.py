@@ -476,13 +476,30 @@ def test_completion_refuses_to_split_a_fixed_border_edge():
         complete(ref, 0.01)
 
 
+@settings(max_examples=2000, deadline=None)
+@given(a=st.integers(-128, 128), b=st.integers(-(1 << 40), 1 << 40),
+       lo=st.integers(-(1 << 20), 1 << 20), width=st.integers(0, 256))
+def test_a_row_span_from_float_divisions_is_the_integer_one(a, b, lo, width):
+    # the small triangles' scan narrows each row by float divisions: for the edge
+    # functions of a box (|a| up to its size, b up to a column times it, and far
+    # beyond) the result is the integer floor divisions' to the column
+    from heightmesh.evaluation import _span
+
+    hi = lo + width
+    assert geometry._float_span(a, b, lo, hi) == _span(a, b, lo, hi)
+    # near the integers where a rounded quotient would go wrong
+    for bb in (b - b % a - 1, b - b % a, b - b % a + 1) if a else ():
+        assert geometry._float_span(a, bb, lo, hi) == _span(a, bb, lo, hi)
+
+
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), r0=st.integers(0, 12), c0=st.integers(0, 12),
        d=st.lists(st.integers(-8, 8), min_size=4, max_size=4), quantised=st.booleans(),
        holes=st.booleans(), stop=st.sampled_from([np.inf, 0.0, 0.3, -1.0]))
 def test_box_scan_is_the_exact_scan_to_the_bit(seed, r0, c0, d, quantised, holes, stop):
-    # the small triangles' exact scan walks the box instead of dividing for each
-    # row's span: the same error bits and the same worst sample (ties and NaN included)
+    # the small triangles' exact scan takes each row's span from float divisions
+    # instead of integer ones: the same error bits and the same worst sample (ties and
+    # NaN included)
     rng = np.random.default_rng(seed)
     z = rng.normal(0, 1.0, (21, 21))
     if quantised:
