@@ -580,9 +580,15 @@ class Analysis:
     def dominant(self, m: int, tau: float = 0.0) -> np.ndarray:
         """int8 (ny, nx): k in {1, 2, 3} of the largest |d^k| when it exceeds τ,
         else 0 (no dominant coefficient: a flat square)."""
-        D = np.abs(self.detail(m))
-        k = np.argmax(D, axis=0).astype(np.int8) + 1
-        return np.where(D.max(axis=0) > tau, k, 0).astype(np.int8)
+        self._check(m)
+        # argmax over (|d¹|, |d²|, |d³|), the first of equal ones, without stacking
+        # them: a NaN makes the square's largest NaN, which is not above τ (0)
+        a1, a2, a3 = np.abs(self.d1[m]), np.abs(self.d2[m]), np.abs(self.d3[m])
+        k = np.where(a2 > a1, np.int8(2), np.int8(1))
+        top = np.maximum(a1, a2)
+        k = np.where(a3 > top, np.int8(3), k)
+        np.maximum(top, a3, out=top)
+        return np.where(top > tau, k, np.int8(0))
 
     def at(self, m: int, rows_f, cols_f) -> tuple[np.ndarray, np.ndarray]:
         """Coefficient indices (j, i) = (floor(row/2^m), floor(col/2^m)), clipped

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 import pywt
+from hypothesis import given, settings, strategies as st
 
 from heightmesh import wavelets as A
 from heightmesh.heightfield import HeightField
@@ -267,3 +268,26 @@ def test_suggest():
     s10 = A.suggest(field(10 * z))
     assert math.isclose(s10["delta_d"], 10 * s["delta_d"], rel_tol=1e-9)
     assert A.suggest(field(np.full((8, 8), 3.0)))["tau"] > 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 10_000), rows=st.integers(1, 9), cols=st.integers(1, 9),
+       tau=st.sampled_from([0.0, 0.5, 1.0]), specials=st.booleans())
+def test_dominant_is_the_first_largest_coefficient(seed, rows, cols, tau, specials):
+    # dominant() without stacking the three details: k of the first largest |d^k| (as
+    # numpy's argmax over the stack), 0 unless that is above tau, and 0 on any NaN
+    rng = np.random.default_rng(seed)
+    d = [np.round(rng.normal(size=(rows, cols)) * 2) / 2 for _ in range(3)]  # many ties
+    if specials:
+        for x in d:
+            u = rng.random(x.shape)
+            x[u < 0.1] = np.nan
+            x[(u >= 0.1) & (u < 0.2)] = -0.0
+            x[(u >= 0.2) & (u < 0.25)] = -np.inf
+    a = A.analyse(field(np.zeros((8, 8))), levels=1)
+    a.d1[1], a.d2[1], a.d3[1] = d
+    stacked = np.abs(np.stack(d))
+    want = np.where(stacked.max(axis=0) > tau, np.argmax(stacked, axis=0) + 1, 0)
+    got = a.dominant(1, tau)
+    assert got.dtype == np.int8 and got.shape == (rows, cols)
+    assert np.array_equal(got, want)
