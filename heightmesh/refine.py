@@ -36,9 +36,10 @@ def refine_levels(hm, analysis, opts, *, delta_d: float, tau: float, region_flat
             energy = np.ascontiguousarray(analysis.energy(lvl), dtype=np.float64)
             dominant = np.ascontiguousarray(analysis.dominant(lvl, tau), dtype=np.int8)
             for _ in range(opts.rounds):
-                n = split_round(hm, energy, dominant, float(2 ** lvl), delta_d, region_flat,
-                                err_gate)
-                swap(hm, opts.alpha, rounds=1)
+                # the new triangles' smallest angles come with their scans
+                n, made, angles = split_round(hm, energy, dominant, float(2 ** lvl), delta_d,
+                                              region_flat, err_gate, angles=True)
+                swap(hm, opts.alpha, rounds=1, known=(made, angles))
                 if n == 0:
                     break
         else:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from .jit import helper, kernel
 
+from .geometry import min_angle
 from .halfedge import (
     NT, TA, TWORST, VC, VR, add_vertex, locate, nxt, org, set_error, split_edge,
     split_triangle, twin,
@@ -67,7 +68,7 @@ def split_point(z, ncols, TI, VI, e):
 
 @kernel
 def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, dominant, scale,
-                delta_d, region, err_gate, bound, fixed, chosen, apply):
+                delta_d, region, err_gate, bound, fixed, chosen, sx, sy, made, angles, apply):
     """One round of the paper's edge split at one level; returns the number of splits.
 
     A triangle is active when sqrt(e) at the level-m square containing its
@@ -82,11 +83,14 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
     ``fixed`` vertices is never split. Called twice: first (``apply`` False)
     it writes each triangle's choice into ``chosen`` and returns how many
     splits it chose, so the caller can make room (one vertex and two triangles
-    each); then it makes them and returns how many it made.
+    each); then it makes them and returns how many it made, the triangles they
+    made listed in ``made`` (-1 after the last) and scanned (:func:`_scan_made`).
     """
     nt = chosen.shape[0]
     if apply:
-        return _apply(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, chosen)
+        nsplit, m = _apply(z, ncols, TI, VI, vid, free, cnt, chosen, made)
+        _scan_made(z, zs, ncols, delta, TI, terr, VI, made, m, bound, sx, sy, angles)
+        return nsplit
     ny, nx = energy.shape
     used = np.zeros(nt, np.uint8)
     act = np.zeros(nt, np.uint8)
@@ -153,9 +157,13 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
 
 
 @helper
-def _apply(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, chosen):
-    """The splits :func:`_split_pass` chose; returns how many were made."""
+def _apply(z, ncols, TI, VI, vid, free, cnt, chosen, made):
+    """The splits :func:`_split_pass` chose: (how many were made, how many
+    triangles they made). The new triangles go into ``made`` unscanned: a triangle
+    a split makes is not touched again in the pass (each split replaces its own
+    pair), so its error does not depend on when it is scanned."""
     nsplit = 0
+    n = 0
     for t in range(chosen.shape[0]):
         e = chosen[t]
         if e == NO_SPLIT:
@@ -169,9 +177,10 @@ def _apply(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, chosen):
                 continue
             v = add_vertex(VI, vid, cnt, ncols, r, c)
             t0, t1, t2 = split_triangle(TI, VI, free, cnt, t, v)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t0, bound)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t1, bound)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t2, bound)
+            made[n] = t0
+            made[n + 1] = t1
+            made[n + 2] = t2
+            n += 3
             nsplit += 1
             continue
         p = split_point(z, ncols, TI, VI, e)
@@ -180,24 +189,57 @@ def _apply(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, bound, chosen):
         r = p // ncols
         v = add_vertex(VI, vid, cnt, ncols, r, p - r * ncols)
         t0, t1, t2, t3 = split_edge(TI, VI, free, cnt, e, v)
-        set_error(z, zs, ncols, delta, TI, terr, VI, t0, bound)
-        set_error(z, zs, ncols, delta, TI, terr, VI, t1, bound)
+        made[n] = t0
+        made[n + 1] = t1
+        n += 2
         if t2 >= 0:
-            set_error(z, zs, ncols, delta, TI, terr, VI, t2, bound)
-            set_error(z, zs, ncols, delta, TI, terr, VI, t3, bound)
+            made[n] = t2
+            made[n + 1] = t3
+            n += 2
         nsplit += 1
-    return nsplit
+    for i in range(n, made.shape[0]):
+        made[i] = -1
+    return nsplit, n
 
 
-def split_round(hm, energy, dominant, scale, delta_d, region_flat, err_gate=-1.0) -> int:
+@helper
+def _scan_made(z, zs, ncols, delta, TI, terr, VI, made, m, bound, sx, sy, angles):
+    """Scan the first ``m`` triangles of ``made`` and cache their errors; with
+    ``angles`` (not empty), their smallest angles too, for the swap pass that
+    follows (:func:`~heightmesh.swap.swap`'s ``known``). Taken together after the
+    splits: the angles then added about 2 ms to crater 0.945 m's split rounds,
+    against 5 ms worked out one split at a time (and saved 3 ms of its swaps)."""
+    for i in range(m):
+        t = made[i]
+        set_error(z, zs, ncols, delta, TI, terr, VI, t, bound)
+        if angles.shape[0] > 0:
+            a = TI[t, 0]
+            b = TI[t, 1]
+            c = TI[t, 2]
+            angles[i] = min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
+                                  VI[c, VC], sx, sy)
+
+
+def split_round(hm, energy, dominant, scale, delta_d, region_flat, err_gate=-1.0,
+                angles=False):
     """One split pass over ``hm`` (a :class:`~heightmesh.halfedge.HalfEdgeMesh`);
-    returns the number of splits."""
+    returns the number of splits, or with ``angles`` (splits, the triangles made,
+    their smallest angles) for a swap pass made right after
+    (:func:`~heightmesh.swap.swap`'s ``known``: the pass then need not work them out)."""
     chosen = np.empty(int(hm.cnt[NT]), np.int32)
     args = (energy, dominant, float(scale), float(delta_d), region_flat, float(err_gate),
-            hm.bound, hm.fixed, chosen)
-    n = int(_split_pass(*hm.mesh_args(), *args, False))
+            hm.bound, hm.fixed, chosen, hm.sx, hm.sy)
+    made = np.empty(0, np.int32)
+    ang = np.empty(0)
+    n = int(_split_pass(*hm.mesh_args(), *args, made, ang, False))
     if n == 0:
-        return 0
+        return (0, made, ang) if angles else 0
     # each split adds one vertex and at most two triangles
     hm.ensure(n + 16, 2 * n + 16)
-    return int(_split_pass(*hm.mesh_args(), *args, True))
+    made = np.empty(4 * n, np.int32)
+    ang = np.empty(4 * n if angles else 0)
+    n = int(_split_pass(*hm.mesh_args(), *args, made, ang, True))
+    if not angles:
+        return n
+    m = int(np.count_nonzero(made >= 0))
+    return n, made[:m], ang[:m]

@@ -113,7 +113,7 @@ XI, LOWER = 0, 1  # what a swap pass swaps by
 
 @kernel
 def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy, bound, rounds,
-               since, hbound, kind, gained):
+               since, hbound, kind, gained, known_t, known_ang):
     """Swap every interior edge whose test passes; returns the number of swaps.
 
     XI: xi = alpha R_theta + (1 - alpha) R_eps > 1, R_theta = min angle after /
@@ -130,6 +130,8 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
     in triangle order, each from its lower half-edge, a flip ending the visit
     of its triangle. ``gained`` (by vertex; empty for none) gets a 1 at both ends
     of every new diagonal: the vertices whose ring a flip added a vertex to.
+    ``known_t``, ``known_ang``: triangles whose smallest angles are known already
+    (a split round's, worked out with its scans), and those angles.
     """
     nt = cnt[NT]  # a flip takes the two slots the free list just got back: nt stays
     # the step (round * (nt + 1) + triangle swept) at which this pass made each
@@ -140,6 +142,9 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
     sweep = np.full(nt, -1, np.int32)
     _mark_stamped(TI, nt, since, sweep)
     ang = np.full(nt if kind == XI else 0, -1.0)  # each triangle's smallest angle, once known
+    if kind == XI:
+        for i in range(known_t.shape[0]):
+            ang[known_t[i]] = known_ang[i]
     total = 0
     for rnd in range(rounds):
         nflip = 0
@@ -254,16 +259,18 @@ def _swap_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, alpha, sx, sy,
 
 
 NONE_GAINED = np.zeros(0, np.uint8)
+NONE_KNOWN = (np.zeros(0, np.int32), np.zeros(0))
 
 
 def swap(hm, alpha: float, bound: float = -1.0, rounds: int = 3, everywhere=False,
-         gained=NONE_GAINED) -> int:
+         gained=NONE_GAINED, known=NONE_KNOWN) -> int:
     """Swap by ξ where the mesh changed since the last swap (or everywhere); see
-    :func:`_swap_pass` for ``gained``."""
+    :func:`_swap_pass` for ``gained``. ``known``: (triangles, their smallest angles),
+    from :func:`~heightmesh.split.split_round` with nothing changed since."""
     since = 0 if everywhere else hm.swap_epoch
     hm.new_epoch()
     n = int(_swap_pass(*hm.mesh_args(), float(alpha), hm.sx, hm.sy, float(bound), int(rounds),
-                       since, hm.bound, XI, gained))
+                       since, hm.bound, XI, gained, *known))
     hm.swap_epoch = int(hm.cnt[EPOCH])
     return n
 
@@ -271,4 +278,4 @@ def swap(hm, alpha: float, bound: float = -1.0, rounds: int = 3, everywhere=Fals
 def lower_error_swaps(hm, rounds: int, since: int, gained=NONE_GAINED) -> int:
     """Swaps that strictly lower a pair's error, where the mesh changed since ``since``."""
     return int(_swap_pass(*hm.mesh_args(), 0.0, hm.sx, hm.sy, -1.0, int(rounds), int(since),
-                          hm.bound, LOWER, gained))
+                          hm.bound, LOWER, gained, *NONE_KNOWN))

@@ -283,6 +283,43 @@ def test_split_pass_splits_active_triangles_only():
     assert split_round(ref, np.zeros((2, 2)), dominant, 16.0, 1.0, region) == 0
 
 
+def test_a_split_rounds_angles_are_the_swap_passes_own():
+    # the level loop's swap pass takes the smallest angles of the triangles the split
+    # round before it made from that round (worked out with their scans): each is
+    # min_angle's value for that triangle, the list is the round's new triangles, and
+    # the pass makes the same flips as when it works them out itself
+    z = fbm(65, 65, seed=3)
+    energy = np.full((65, 65), 1e9)  # every triangle active
+    dominant = np.ones((65, 65), np.int8)
+    region = np.ones(z.size, np.uint8)
+    runs = []
+    for known in (True, False):
+        field, ref = refiner_for(z)
+        flips = []
+        for _ in range(6):
+            epoch = ref.new_epoch()
+            if known:
+                n, made, angles = split_round(ref, energy, dominant, 1.0, 0.0, region,
+                                              angles=True)
+                live = np.flatnonzero((ref.TI[:ref.slots, halfedge.TA] >= 0)
+                                      & (ref.TI[:ref.slots, halfedge.TSTAMP] >= epoch))
+                assert n > 0 and sorted(made) == list(live)
+                for t, a in zip(made, angles):
+                    (r0, c0), (r1, c1), (r2, c2) = ref.VI[ref.TI[t, :3]][:, :2]
+                    assert a == geometry.min_angle(r0, c0, r1, c1, r2, c2, ref.sx, ref.sy)
+                flips.append(swap(ref, 0.7, rounds=1, known=(made, angles)))
+            else:
+                split_round(ref, energy, dominant, 1.0, 0.0, region)
+                flips.append(swap(ref, 0.7, rounds=1))
+        runs.append((ref, flips))
+    (a, fa), (b, fb) = runs
+    assert fa == fb and sum(fa) > 50
+    nt = a.slots
+    assert np.array_equal(a.TI[:nt], b.TI[:nt])
+    assert np.array_equal(a.terr[:nt].view(np.int64), b.terr[:nt].view(np.int64))
+    assert_mesh_ok(a.export(), field)
+
+
 def test_split_pass_never_splits_an_edge_between_fixed_vertices():
     # the same active triangle as above, but with its three corners fixed (a tile's
     # border vertices): no edge between them may split, so the split goes inside
