@@ -167,9 +167,10 @@ def exact_box_until(z, zs, ncols, r0, c0, r1, c1, r2, c2, stop):
     """:func:`exact_scan_until` for a small triangle, to the bit: the same samples in
     the same order with the same arithmetic. Each row's span comes from three float
     divisions (exact here, see :func:`_float_span`) instead of the integer floor
-    divisions of the large scan, or of testing every sample of the bounding box,
-    whose row ends mispredict (a small triangle's scan is mostly set-up). A triangle
-    of twice-area 1 covers its vertices only, whose error is zero: it needs no scan."""
+    divisions :func:`exact_scan_until` makes, or of testing every sample of the
+    bounding box, whose row ends mispredict (a small triangle's scan is mostly
+    set-up). A triangle of twice-area 1 covers its vertices only, whose error is
+    zero: it needs no scan."""
     r0, c0, za, r1, c1, zb, r2, c2, zc, area, sg, rmin, rmax, cmin, cmax = _triangle(
         z, ncols, r0, c0, r1, c1, r2, c2)
     if area <= 1:

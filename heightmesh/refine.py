@@ -40,7 +40,7 @@ def refine_levels(hm, analysis, opts, *, delta_d: float, tau: float, region_flat
                 n, made, angles = split_round(hm, energy, dominant, float(2 ** lvl), delta_d,
                                               region_flat, err_gate, angles=True)
                 swap(hm, opts.alpha, rounds=1, known=(made, angles))
-                del made, angles  # not kept into the next round's (4097²: 10⁶ splits a round)
+                del made, angles  # 48 bytes a split: not kept through the next round's
                 if n == 0:
                     break
         else:
