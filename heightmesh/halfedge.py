@@ -12,7 +12,7 @@ import numpy as np
 from .jit import helper, kernel
 
 from .evaluation import _edges, _row, _setup
-from .geometry import exact_scan, orient, scan, scan_delta
+from .geometry import exact_scan, min_angle, orient, scan, scan_delta
 
 # a triangle's record TI[t]: its vertices (CCW in (col, -row)), the twins of its
 # half-edges 4t, 4t+1, 4t+2 (-1 on the domain boundary), the flat index of its
@@ -262,6 +262,17 @@ def set_error(z, zs, ncols, delta, TI, terr, VI, t, bound):
                   VI[c, VR], VI[c, VC], bound, np.inf)
     terr[t] = err
     TI[t, TWORST] = w
+
+
+@helper
+def smallest_angle(TI, VI, t, sx, sy):
+    """Triangle t's smallest angle (:func:`~heightmesh.geometry.min_angle`, in its
+    vertices' order): one place, so a split round's angles and a swap pass's agree
+    to the bit."""
+    a = TI[t, TA]
+    b = TI[t, TB]
+    c = TI[t, TC]
+    return min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC], sx, sy)
 
 
 # ----------------------------------------------------------------------------

@@ -11,10 +11,9 @@ from __future__ import annotations
 import numpy as np
 from .jit import helper, kernel
 
-from .geometry import min_angle
 from .halfedge import (
-    NT, TA, TWORST, VC, VR, add_vertex, locate, nxt, org, set_error, split_edge,
-    split_triangle, twin,
+    NT, TA, TWORST, VC, VR, add_vertex, locate, nxt, org, set_error, smallest_angle,
+    split_edge, split_triangle, twin,
 )
 
 NO_SPLIT, WORST_SAMPLE = -1, -2  # a triangle's choice, besides one of its half-edges
@@ -213,11 +212,7 @@ def _scan_made(z, zs, ncols, delta, TI, terr, VI, made, m, bound, sx, sy, angles
         t = made[i]
         set_error(z, zs, ncols, delta, TI, terr, VI, t, bound)
         if angles.shape[0] > 0:
-            a = TI[t, 0]
-            b = TI[t, 1]
-            c = TI[t, 2]
-            angles[i] = min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR],
-                                  VI[c, VC], sx, sy)
+            angles[i] = smallest_angle(TI, VI, t, sx, sy)
 
 
 def split_round(hm, energy, dominant, scale, delta_d, region_flat, err_gate=-1.0,

@@ -10,8 +10,10 @@ from __future__ import annotations
 import numpy as np
 from .jit import helper, kernel
 
-from .geometry import exact_error_at, max_cos, min_angle, orient, scan_until
-from .halfedge import EPOCH, NT, TA, TADJ, TSTAMP, TWORST, VC, VR, flip, nxt, org, prv, twin
+from .geometry import exact_error_at, max_cos, orient, scan_until
+from .halfedge import (
+    EPOCH, NT, TA, TADJ, TSTAMP, TWORST, VC, VR, flip, nxt, org, prv, smallest_angle, twin,
+)
 
 XI_EPS = 1e-9  # xi must pass 1 by this much: a swap and its reverse never both pass
 RATIO_CAP = 10.0  # neither ratio of xi may drown the other
@@ -74,10 +76,7 @@ def _flip_scanned(TI, terr, VI, free, cnt, e, e1, w1, e2, w2):
 def _angle(TI, VI, ang, t, sx, sy):
     """Triangle t's smallest angle, through the pass's cache."""
     if ang[t] < 0.0:
-        a = TI[t, 0]
-        b = TI[t, 1]
-        c = TI[t, 2]
-        ang[t] = min_angle(VI[a, VR], VI[a, VC], VI[b, VR], VI[b, VC], VI[c, VR], VI[c, VC], sx, sy)
+        ang[t] = smallest_angle(TI, VI, t, sx, sy)
     return ang[t]
 
 
