@@ -80,16 +80,17 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
     is not active: the criterion is met there, whatever the detail energy.
     A triangle takes part in at most one split per round; an edge between two
     ``fixed`` vertices is never split. Called twice: first (``apply`` False)
-    it writes each triangle's choice into ``chosen`` and returns how many
-    splits it chose, so the caller can make room (one vertex and two triangles
-    each); then it makes them and returns how many it made, the triangles they
-    made listed in ``made`` (-1 after the last) and scanned (:func:`_scan_made`).
+    it writes each triangle's choice into ``chosen`` and returns (how many
+    splits it chose, 0), so the caller can make room (one vertex and two
+    triangles each); then it makes them and returns (how many it made, how many
+    triangles they made), those listed first in ``made`` and scanned
+    (:func:`_scan_made`).
     """
     nt = chosen.shape[0]
     if apply:
         nsplit, m = _apply(z, ncols, TI, VI, vid, free, cnt, chosen, made)
         _scan_made(z, zs, ncols, delta, TI, terr, VI, made, m, bound, sx, sy, angles)
-        return nsplit
+        return nsplit, m
     ny, nx = energy.shape
     used = np.zeros(nt, np.uint8)
     act = np.zeros(nt, np.uint8)
@@ -152,7 +153,7 @@ def _split_pass(z, zs, ncols, delta, TI, terr, VI, vid, free, cnt, energy, domin
             used[f >> 2] = 1
         chosen[t] = best_e
         nchosen += 1
-    return nchosen
+    return nchosen, 0
 
 
 @helper
@@ -196,8 +197,6 @@ def _apply(z, ncols, TI, VI, vid, free, cnt, chosen, made):
             made[n + 1] = t3
             n += 2
         nsplit += 1
-    for i in range(n, made.shape[0]):
-        made[i] = -1
     return nsplit, n
 
 
@@ -226,15 +225,14 @@ def split_round(hm, energy, dominant, scale, delta_d, region_flat, err_gate=-1.0
             hm.bound, hm.fixed, chosen, hm.sx, hm.sy)
     made = np.empty(0, np.int32)
     ang = np.empty(0)
-    n = int(_split_pass(*hm.mesh_args(), *args, made, ang, False))
+    n = int(_split_pass(*hm.mesh_args(), *args, made, ang, False)[0])
     if n == 0:
         return (0, made, ang) if angles else 0
     # each split adds one vertex and at most two triangles
     hm.ensure(n + 16, 2 * n + 16)
     made = np.empty(4 * n, np.int32)
     ang = np.empty(4 * n if angles else 0)
-    n = int(_split_pass(*hm.mesh_args(), *args, made, ang, True))
+    n, m = (int(x) for x in _split_pass(*hm.mesh_args(), *args, made, ang, True))
     if not angles:
         return n
-    m = int(np.count_nonzero(made >= 0))
     return n, made[:m], ang[:m]
